@@ -1,0 +1,53 @@
+"""Exceptions of mati_monitor.
+
+Every error a user can cause derives from :class:`MatiError`; the command line turns it into
+one line on stderr and exit code 2 (:data:`EXIT_USAGE`). The subclasses also derive from the
+matching built-in so that callers may catch ``ValueError`` or ``OSError`` as usual.
+"""
+
+__all__ = [
+    'EXIT_OK', 'EXIT_VIOLATIONS', 'EXIT_USAGE', 'EXIT_INTERRUPTED',
+    'MatiError', 'ModelError', 'ExpressionError', 'ConfigError', 'CertificationError',
+    'VerificationError', 'BagError', 'RecorderError',
+]
+
+#: Success (``mati replay``: no violation found).
+EXIT_OK = 0
+#: ``mati replay`` found at least one violation of the MATI.
+EXIT_VIOLATIONS = 1
+#: Bad input: a missing or malformed file, a bad option, an infeasible certificate.
+EXIT_USAGE = 2
+#: Stopped by SIGINT before the work was done (the shell convention 128 + 2).
+EXIT_INTERRUPTED = 130
+
+
+class MatiError(Exception):
+    """Base class of all errors raised by mati_monitor on bad input or failed certificates."""
+
+
+class ModelError(MatiError, ValueError):
+    """A model file is missing, malformed, or describes a loop that cannot be certified."""
+
+
+class ExpressionError(ModelError):
+    """A polynomial expression string uses something other than the allowed grammar."""
+
+
+class ConfigError(MatiError, ValueError):
+    """A loop configuration or node parameter is missing or malformed."""
+
+
+class CertificationError(MatiError, RuntimeError):
+    """No MATI can be certified: the LMI or SOS program is infeasible or the solver failed."""
+
+
+class VerificationError(CertificationError):
+    """A solver returned a certificate that did not survive the independent check."""
+
+
+class BagError(MatiError, OSError):
+    """A recorded bag is missing, corrupt, or lacks a topic the configuration names."""
+
+
+class RecorderError(MatiError, OSError):
+    """Evidence files cannot be written (unwritable or full log directory)."""

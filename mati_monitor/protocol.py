@@ -1,0 +1,126 @@
+r"""Scheduling protocols and their constants :math:`(\lambda, M_W, \underline{\alpha}_W)`.
+
+A protocol enters the certificate only through three numbers (paper, Assumption 1 and
+Section 4.1): the contraction :math:`\lambda` of :math:`W` at a transmission (eq.
+``eq_w_jump``), the bound :math:`M_W \ge \|\partial W/\partial e\|` and the lower sector
+constant :math:`\underline{\alpha}_W` of eq. ``eq_w_bound``.
+
+References
+----------
+.. [1] M. Hertneck and F. Allgoewer, "A simple approach to increase the maximum allowable
+   transmission interval", IFAC 2021, Section 4.
+.. [2] W. P. M. H. Heemels et al., "Networked control systems with communication
+   constraints", IEEE TAC 55(8), 2010, Section V.
+"""
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+from mati_monitor.errors import ModelError
+
+__all__ = ['Protocol', 'make_protocol', 'PROTOCOL_NAMES']
+
+PROTOCOL_NAMES = ('TOD', 'RR', 'sampled-data')
+
+
+@dataclass(frozen=True)
+class Protocol:
+    r"""Constants of a scheduling protocol for ``nodes`` network nodes.
+
+    Attributes
+    ----------
+    name : str
+        ``'TOD'``, ``'RR'``, ``'sampled-data'`` or ``'custom'``.
+    nodes : int
+        Number of nodes :math:`l` the networked vector is split into.
+    lam : float
+        :math:`\lambda \in [0, 1)` of eq. ``eq_w_jump``; 0 means sampled data, for which the
+        bound ``eq_bound_sd`` applies and is strict.
+    M_W : float
+        Bound on :math:`\|\partial W / \partial e\|`.
+    alpha_W : float
+        :math:`\underline{\tilde\alpha}_W` with :math:`W \ge \underline{\tilde\alpha}_W \|e\|`.
+    """
+
+    name: str
+    nodes: int
+    lam: float
+    M_W: float
+    alpha_W: float
+
+    @property
+    def sampled_data(self) -> bool:
+        """Whether the whole error is reset at each transmission (``eq_bound_sd``)."""
+        return self.lam == 0.0
+
+    def as_dict(self) -> dict[str, Any]:
+        """Return the JSON form used in certificates and ``--json`` output."""
+        return {'name': self.name, 'nodes': self.nodes, 'lambda': self.lam,
+                'M_W': self.M_W, 'alpha_W': self.alpha_W}
+
+
+def _positive(value: Any, what: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ModelError(f'protocol {what} must be a number, found {value!r}')
+    value = float(value)
+    if not math.isfinite(value) or value <= 0.0:
+        raise ModelError(f'protocol {what} must be a finite number > 0, found {value!r}')
+    return value
+
+
+def make_protocol(spec: Any, nodes: int) -> Protocol:
+    r"""Build the protocol constants for ``nodes`` nodes from a model file's ``protocol``.
+
+    Parameters
+    ----------
+    spec : str or dict
+        ``'TOD'``, ``'RR'``, ``'sampled-data'`` (case-insensitive), or a mapping
+        ``{lambda: .., M_W: .., alpha_W: ..}`` for a custom protocol.
+    nodes : int
+        Number of nodes :math:`l \ge 1`.
+
+    Returns
+    -------
+    Protocol
+        TOD: :math:`\lambda = \sqrt{(l-1)/l}`, :math:`M_W = 1`; RR: the same
+        :math:`\lambda`, :math:`M_W = \sqrt{l}`; both with :math:`\underline{\alpha}_W = 1`
+        ([2]_, Section V). Sampled data: :math:`\lambda = 0`, :math:`M_W = 1`.
+
+    Raises
+    ------
+    ModelError
+        For an unknown name, bad custom constants, or sampled data with more than one node.
+    """
+    if isinstance(nodes, bool) or not isinstance(nodes, int) or nodes < 1:
+        raise ModelError(f'the number of nodes must be an integer >= 1, found {nodes!r}')
+    if isinstance(spec, dict):
+        unknown = sorted(set(spec) - {'lambda', 'M_W', 'alpha_W'})
+        if unknown:
+            raise ModelError(f'unknown key(s) in custom protocol: {", ".join(unknown)} '
+                             '(expected lambda, M_W, alpha_W)')
+        missing = [key for key in ('lambda', 'M_W', 'alpha_W') if key not in spec]
+        if missing:
+            raise ModelError(f'custom protocol lacks {", ".join(missing)}')
+        lam = spec['lambda']
+        if isinstance(lam, bool) or not isinstance(lam, (int, float)) \
+                or not 0.0 <= float(lam) < 1.0:
+            raise ModelError(f'protocol lambda must be a number in [0, 1), found {lam!r}')
+        return Protocol('custom', nodes, float(lam), _positive(spec['M_W'], 'M_W'),
+                        _positive(spec['alpha_W'], 'alpha_W'))
+    if not isinstance(spec, str):
+        raise ModelError(f'unknown protocol {spec!r}: expected TOD, RR, sampled-data or a '
+                         'mapping {lambda, M_W, alpha_W}')
+    key = spec.strip().lower().replace('_', '-')
+    lam = math.sqrt((nodes - 1) / nodes)
+    if key == 'tod':
+        return Protocol('TOD', nodes, lam, 1.0, 1.0)
+    if key in ('rr', 'round-robin'):
+        return Protocol('RR', nodes, lam, math.sqrt(nodes), 1.0)
+    if key in ('sampled-data', 'sd', 'sampled'):
+        if nodes != 1:
+            raise ModelError(f'protocol sampled-data needs exactly one node, found {nodes}: '
+                             'with several nodes use TOD or RR')
+        return Protocol('sampled-data', 1, 0.0, 1.0, 1.0)
+    raise ModelError(f'unknown protocol {spec!r}: expected TOD, RR, sampled-data or a mapping '
+                     '{lambda, M_W, alpha_W}')
