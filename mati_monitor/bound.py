@@ -10,8 +10,9 @@ for :math:`z > 0`, :math:`\operatorname{arctanh}(\sqrt{-z})/\sqrt{-z}` for :math
 :math:`S(0) = 1`. This is the time :math:`\phi` of eq. ``eq_phi`` needs to fall from
 :math:`1/\lambda` to :math:`\lambda`. Evaluating it this way avoids the cancellation of the
 printed branches near :math:`\gamma = L` and stays exact as :math:`L \to 0`, where the
-improved certificate of Table 1 sits (:math:`k \to 1`): there :math:`q \to (1-\lambda^2)/(2\lambda)`
-and :math:`\tau \to (\arctan(1/\lambda) - \arctan\lambda)/\gamma`.
+improved certificate of Table 1 sits (:math:`k \to 1`): there
+:math:`q \to (1-\lambda^2)/(2\lambda)` and
+:math:`\tau \to (\arctan(1/\lambda) - \arctan\lambda)/\gamma`.
 For sampled data (:math:`\lambda = 0`), :math:`q = \gamma/L` and the formula is
 ``eq_bound_sd``; then the MATI must stay strictly below the bound.
 """

@@ -1,0 +1,262 @@
+r"""The LMI certificate of Corollary 1 for linear NCS (paper eq. ``eq_lmi``, ``eq_L_lin``).
+
+For fixed :math:`k \in [0, 1)` and :math:`\delta > 0`, minimise :math:`\gamma_k^2` over
+:math:`P \succ 0` subject to
+
+.. math::
+   \Lambda(P, \gamma_k^2) = \begin{bmatrix}
+   A^\top P + P A + \delta^2 I + M_W^2 C^\top C & k M_W^2 C^\top F + P E \\
+   \star & -\underline{\alpha}_W^2 (\gamma_k^2 - \delta^2) I + M_W^2 k^2 F^\top F
+   \end{bmatrix} \preceq 0,
+
+and take :math:`L_k = M_W \underline{\alpha}_W^{-1} \|(1 - k) F\|`. :math:`k = 0` is the LMI
+of Heijmans et al. (2017, Thm. 3), i.e. the baseline of Carnevale, Teel & Nesic (2007).
+Since :math:`k`, :math:`k^2` and :math:`\delta^2` enter affinely, they are cvxpy Parameters:
+the problem is compiled once per loop and re-solved for every :math:`(k, \delta)`.
+
+A solver's answer is not a proof. :meth:`LmiProgram.solve` rebuilds :math:`\Lambda` in numpy
+from the returned :math:`P` and an inflated :math:`\gamma^2` and requires
+:math:`\lambda_{\max}(\Lambda) < 0` and :math:`\lambda_{\min}(P) > 0` with a margin
+(``verified='numeric'``). :meth:`LmiProgram.prove_exact` then repeats the check in exact
+rational arithmetic (the model's numbers as written, :math:`P` and :math:`\gamma^2` as the
+exact binary fractions of the floats) by an :math:`LDL^\top` factorisation whose pivots must
+all be positive, and also proves :math:`L_k \ge M_W \underline{\alpha}_W^{-1}\|(1-k)F\|`
+(``verified='exact'``).
+"""
+
+import math
+import time
+import warnings
+from dataclasses import replace
+from fractions import Fraction
+
+import cvxpy as cp
+import numpy as np
+
+from mati_monitor.bound import mati_bound
+from mati_monitor.errors import CertificationError
+from mati_monitor.model import LinearNCS
+from mati_monitor.protocol import Protocol
+from mati_monitor.search import KPoint
+
+__all__ = ['LmiProgram', 'lmi_matrix', 'gain_bound_L', 'is_positive_definite_exact',
+           'require_feasible']
+
+#: Relative inflations of gamma^2 tried, in order, until the LMI holds with a margin.
+INFLATIONS = (1e-7, 1e-6, 1e-5, 1e-4, 1e-3)
+#: Required margin: lambda_max(Lambda) <= -MARGIN * scale and lambda_min(P) >= MARGIN * |P|.
+MARGIN = 1e-10
+#: Lower bound P >= P_FLOOR I imposed in the program (cvxpy has no strict inequalities).
+P_FLOOR = 1e-7
+#: L_k is rounded up by this relative amount so that the exact check of eq_L_lin is strict.
+L_INFLATION = 1e-12
+#: Above this size (n_x + n_e) the exact proof is skipped: rational elimination gets slow.
+EXACT_MAX_SIZE = 40
+
+
+def _m_w2_exact(protocol: Protocol) -> Fraction:
+    # RR has M_W = sqrt(l): its square is exact. Otherwise the number as written.
+    if protocol.name == 'RR':
+        return Fraction(protocol.nodes)
+    return Fraction(repr(protocol.M_W)) ** 2
+
+
+def _eye_exact(n: int) -> np.ndarray:
+    out = np.full((n, n), Fraction(0), dtype=object)
+    for i in range(n):
+        out[i, i] = Fraction(1)
+    return out
+
+
+def lmi_matrix(ncs: LinearNCS, protocol: Protocol, P: np.ndarray, gamma2: float, k: float,
+               delta: float) -> np.ndarray:
+    """Return :math:`\\Lambda` of eq. ``eq_lmi`` in float arithmetic.
+
+    Parameters
+    ----------
+    ncs : LinearNCS
+    protocol : Protocol
+    P : numpy.ndarray
+        Symmetric (n_x, n_x) matrix.
+    gamma2, k, delta : float
+        :math:`\\gamma_k^2`, :math:`k` and :math:`\\delta`.
+
+    Returns
+    -------
+    numpy.ndarray
+        The symmetric (n_x + n_e) square matrix that must be negative semidefinite.
+    """
+    A, E, C, F = ncs.A, ncs.E, ncs.C, ncs.F
+    m2, a2, d2 = protocol.M_W ** 2, protocol.alpha_W ** 2, delta * delta
+    top_left = A.T @ P + P @ A + d2 * np.eye(ncs.n_x) + m2 * C.T @ C
+    top_right = k * m2 * C.T @ F + P @ E
+    bottom = -a2 * (gamma2 - d2) * np.eye(ncs.n_e) + m2 * k * k * F.T @ F
+    lam = np.block([[top_left, top_right], [top_right.T, bottom]])
+    return 0.5 * (lam + lam.T)
+
+
+def gain_bound_L(ncs: LinearNCS, protocol: Protocol, k: float) -> float:
+    """Return :math:`L_k` of eq. ``eq_L_lin``, rounded up by ``L_INFLATION``."""
+    norm = float(np.linalg.norm((1.0 - k) * ncs.F, 2)) if ncs.n_e else 0.0
+    return protocol.M_W / protocol.alpha_W * norm * (1.0 + L_INFLATION)
+
+
+def is_positive_definite_exact(S: np.ndarray) -> bool:
+    """Decide exactly whether a symmetric matrix of Fractions is positive definite.
+
+    Uses symmetric Gaussian elimination (LDL^T without pivoting): a symmetric matrix is
+    positive definite iff every pivot is positive (Sylvester's criterion).
+    """
+    n = S.shape[0]
+    work = [[Fraction(S[i, j]) for j in range(n)] for i in range(n)]
+    for p in range(n):
+        pivot = work[p][p]
+        if pivot <= 0:
+            return False
+        row = work[p]
+        for i in range(p + 1, n):
+            factor = work[i][p] / pivot
+            if factor:
+                target = work[i]
+                for j in range(p + 1, n):
+                    target[j] -= factor * row[j]
+    return True
+
+
+class LmiProgram:
+    """The parametrised LMI of eq. ``eq_lmi`` for one loop, compiled once.
+
+    Parameters
+    ----------
+    ncs : LinearNCS
+        The loop (eq. ``eq_sys_lin``).
+    protocol : Protocol
+        Supplies :math:`M_W`, :math:`\\underline{\\alpha}_W` and :math:`\\lambda`.
+    solver : str
+        cvxpy solver name; Clarabel (interior point) by default.
+    """
+
+    def __init__(self, ncs: LinearNCS, protocol: Protocol, solver: str = 'CLARABEL') -> None:
+        self.ncs = ncs
+        self.protocol = protocol
+        self.solver = solver
+        n_x, n_e = ncs.n_x, ncs.n_e
+        m2, a2 = protocol.M_W ** 2, protocol.alpha_W ** 2
+        A, E, C, F = ncs.A, ncs.E, ncs.C, ncs.F
+        self._k = cp.Parameter(nonneg=True, name='k')
+        self._k2 = cp.Parameter(nonneg=True, name='k2')
+        self._d2 = cp.Parameter(pos=True, name='delta2')
+        self._P = cp.Variable((n_x, n_x), symmetric=True, name='P')
+        self._g2 = cp.Variable(name='gamma2')
+        P, g2 = self._P, self._g2
+        top_left = A.T @ P + P @ A + self._d2 * np.eye(n_x) + m2 * C.T @ C
+        top_right = self._k * (m2 * C.T @ F) + P @ E
+        bottom = -a2 * g2 * np.eye(n_e) + a2 * self._d2 * np.eye(n_e) \
+            + self._k2 * (m2 * F.T @ F)
+        lam = cp.bmat([[top_left, top_right], [top_right.T, bottom]])
+        constraints = [0.5 * (lam + lam.T) << 0, P >> P_FLOOR * np.eye(n_x)]
+        self._problem = cp.Problem(cp.Minimize(g2), constraints)
+        if not self._problem.is_dpp():  # pragma: no cover - guards the formulation
+            raise RuntimeError('the LMI is not DPP: it would be recompiled at every solve')
+        self.solve_seconds = 0.0
+
+    def solve(self, k: float, delta: float) -> KPoint:
+        """Minimise :math:`\\gamma_k^2` at one :math:`(k, \\delta)` and check the answer.
+
+        Returns
+        -------
+        KPoint
+            ``verified='numeric'`` with the MATI of the checked (inflated) gamma, or
+            ``'failed'`` with ``mati_s = 0`` when the solver failed or the check did not pass.
+        """
+        if not 0.0 <= k < 1.0:
+            raise ValueError(f'k must be in [0, 1), found {k!r}')
+        L = gain_bound_L(self.ncs, self.protocol, k)
+        self._k.value, self._k2.value, self._d2.value = k, k * k, delta * delta
+        start = time.perf_counter()
+        try:
+            with warnings.catch_warnings():
+                # optimal_inaccurate is reported in the status and handled below.
+                warnings.simplefilter('ignore')
+                self._problem.solve(solver=self.solver)
+            status = self._problem.status
+        except cp.error.SolverError as exc:
+            status = f'solver error: {exc}'
+        finally:
+            self.solve_seconds += time.perf_counter() - start
+        if status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) or self._g2.value is None:
+            return KPoint(k, 0.0, None, L, status, 'failed')
+        P = np.array(self._P.value, dtype=float)
+        P = 0.5 * (P + P.T)
+        gamma2 = float(self._g2.value)
+        checked = self.check_numeric(P, gamma2, k, delta)
+        if checked is None:
+            return KPoint(k, 0.0, None, L, status, 'failed', {'P': P.tolist()})
+        gamma = math.sqrt(checked)
+        return KPoint(k, mati_bound(gamma, L, self.protocol.lam), gamma, L, status,
+                      'numeric', {'P': P.tolist(), 'gamma2': checked,
+                                  'gamma2_solver': gamma2})
+
+    def check_numeric(self, P: np.ndarray, gamma2: float, k: float,
+                      delta: float) -> float | None:
+        """Return the smallest inflated :math:`\\gamma^2` for which eq. ``eq_lmi`` holds.
+
+        The LMI is rebuilt from ``P`` in numpy; it must hold with the margin ``MARGIN``
+        relative to the size of its entries, and ``P`` must be positive definite with the same
+        relative margin. None when no inflation in ``INFLATIONS`` passes.
+        """
+        if not (np.all(np.isfinite(P)) and math.isfinite(gamma2) and gamma2 > 0.0):
+            return None
+        p_eig = np.linalg.eigvalsh(P)
+        if p_eig[0] <= MARGIN * max(1.0, abs(p_eig[-1])):
+            return None
+        for inflation in INFLATIONS:
+            g2 = gamma2 * (1.0 + inflation)
+            lam = lmi_matrix(self.ncs, self.protocol, P, g2, k, delta)
+            scale = max(1.0, float(np.max(np.abs(lam))))
+            if np.linalg.eigvalsh(lam)[-1] <= -MARGIN * scale:
+                return g2
+        return None
+
+    def prove_exact(self, point: KPoint, delta: float) -> KPoint:
+        """Try to turn a numerically checked point into an exact proof.
+
+        Rebuilds :math:`-\\Lambda`, :math:`P` and
+        :math:`(\\underline\\alpha_W L_k)^2 I - M_W^2 (1-k)^2 F^\\top F` in rational
+        arithmetic and requires each to be positive definite. Returns the point with
+        ``verified='exact'`` when all three hold, else unchanged.
+        """
+        if point.verified != 'numeric' or point.certificate is None:
+            return point
+        ncs = self.ncs
+        if ncs.n_x + ncs.n_e > EXACT_MAX_SIZE:
+            return point
+        A, E, C, F = (ncs.exact[key] for key in ('A', 'E', 'C', 'F'))
+        P = np.array([[Fraction(v) for v in row] for row in point.certificate['P']],
+                     dtype=object)
+        P = (P + P.T) / 2
+        g2 = Fraction(point.certificate['gamma2'])
+        k = Fraction(point.k)
+        d2 = Fraction(repr(delta)) ** 2
+        m2 = _m_w2_exact(self.protocol)
+        a2 = Fraction(repr(self.protocol.alpha_W)) ** 2
+        eye_x, eye_e = _eye_exact(ncs.n_x), _eye_exact(ncs.n_e)
+        top_left = A.T @ P + P @ A + eye_x * d2 + (C.T @ C) * m2
+        top_right = (C.T @ F) * (k * m2) + P @ E
+        bottom = eye_e * (-a2 * (g2 - d2)) + (F.T @ F) * (m2 * k * k)
+        neg_lam = -np.block([[top_left, top_right], [top_right.T, bottom]])
+        L = Fraction(point.L)
+        l_gap = eye_e * (a2 * L * L) - (F.T @ F) * (m2 * (1 - k) ** 2)
+        if is_positive_definite_exact(P) and is_positive_definite_exact(neg_lam) \
+                and (ncs.n_e == 0 or is_positive_definite_exact(l_gap)):
+            return replace(point, verified='exact')
+        return point
+
+
+def require_feasible(point: KPoint | None, delta: float, what: str) -> KPoint:
+    """Return ``point`` if it is checked, else raise CertificationError naming delta."""
+    if point is None or not point.ok:
+        reason = point.status if point is not None else 'no k gave a certificate'
+        raise CertificationError(f'no MATI can be certified for delta={delta:g}: the {what} '
+                                 f'LMI is infeasible or failed its check ({reason})')
+    return point
