@@ -40,7 +40,7 @@ from mati_monitor.protocol import Protocol
 from mati_monitor.search import KPoint
 
 __all__ = ['LmiProgram', 'lmi_matrix', 'gain_bound_L', 'is_positive_definite_exact',
-           'require_feasible']
+           'require_feasible', 'check_numeric', 'prove_exact']
 
 #: Relative inflations of gamma^2 tried, in order, until the LMI holds with a margin.
 INFLATIONS = (1e-7, 1e-6, 1e-5, 1e-4, 1e-3)
@@ -189,7 +189,7 @@ class LmiProgram:
         P = np.array(self._P.value, dtype=float)
         P = 0.5 * (P + P.T)
         gamma2 = float(self._g2.value)
-        checked = self.check_numeric(P, gamma2, k, delta)
+        checked = check_numeric(self.ncs, self.protocol, P, gamma2, k, delta)
         if checked is None:
             return KPoint(k, 0.0, None, L, status, 'failed', {'P': P.tolist()})
         gamma = math.sqrt(checked)
@@ -199,58 +199,71 @@ class LmiProgram:
 
     def check_numeric(self, P: np.ndarray, gamma2: float, k: float,
                       delta: float) -> float | None:
-        """Return the smallest inflated :math:`\\gamma^2` for which eq. ``eq_lmi`` holds.
-
-        The LMI is rebuilt from ``P`` in numpy; it must hold with the margin ``MARGIN``
-        relative to the size of its entries, and ``P`` must be positive definite with the same
-        relative margin. None when no inflation in ``INFLATIONS`` passes.
-        """
-        if not (np.all(np.isfinite(P)) and math.isfinite(gamma2) and gamma2 > 0.0):
-            return None
-        p_eig = np.linalg.eigvalsh(P)
-        if p_eig[0] <= MARGIN * max(1.0, abs(p_eig[-1])):
-            return None
-        for inflation in INFLATIONS:
-            g2 = gamma2 * (1.0 + inflation)
-            lam = lmi_matrix(self.ncs, self.protocol, P, g2, k, delta)
-            scale = max(1.0, float(np.max(np.abs(lam))))
-            if np.linalg.eigvalsh(lam)[-1] <= -MARGIN * scale:
-                return g2
-        return None
+        """Check eq. ``eq_lmi`` for this loop; see :func:`check_numeric`."""
+        return check_numeric(self.ncs, self.protocol, P, gamma2, k, delta)
 
     def prove_exact(self, point: KPoint, delta: float) -> KPoint:
-        """Try to turn a numerically checked point into an exact proof.
+        """Prove a checked point exactly; see :func:`prove_exact`."""
+        return prove_exact(self.ncs, self.protocol, point, delta)
 
-        Rebuilds :math:`-\\Lambda`, :math:`P` and
-        :math:`(\\underline\\alpha_W L_k)^2 I - M_W^2 (1-k)^2 F^\\top F` in rational
-        arithmetic and requires each to be positive definite. Returns the point with
-        ``verified='exact'`` when all three hold, else unchanged.
-        """
-        if point.verified != 'numeric' or point.certificate is None:
-            return point
-        ncs = self.ncs
-        if ncs.n_x + ncs.n_e > EXACT_MAX_SIZE:
-            return point
-        A, E, C, F = (ncs.exact[key] for key in ('A', 'E', 'C', 'F'))
-        P = np.array([[Fraction(v) for v in row] for row in point.certificate['P']],
-                     dtype=object)
-        P = (P + P.T) / 2
-        g2 = Fraction(point.certificate['gamma2'])
-        k = Fraction(point.k)
-        d2 = Fraction(repr(delta)) ** 2
-        m2 = _m_w2_exact(self.protocol)
-        a2 = Fraction(repr(self.protocol.alpha_W)) ** 2
-        eye_x, eye_e = _eye_exact(ncs.n_x), _eye_exact(ncs.n_e)
-        top_left = A.T @ P + P @ A + eye_x * d2 + (C.T @ C) * m2
-        top_right = (C.T @ F) * (k * m2) + P @ E
-        bottom = eye_e * (-a2 * (g2 - d2)) + (F.T @ F) * (m2 * k * k)
-        neg_lam = -np.block([[top_left, top_right], [top_right.T, bottom]])
-        L = Fraction(point.L)
-        l_gap = eye_e * (a2 * L * L) - (F.T @ F) * (m2 * (1 - k) ** 2)
-        if is_positive_definite_exact(P) and is_positive_definite_exact(neg_lam) \
-                and (ncs.n_e == 0 or is_positive_definite_exact(l_gap)):
-            return replace(point, verified='exact')
+
+def check_numeric(ncs: LinearNCS, protocol: Protocol, P: np.ndarray, gamma2: float, k: float,
+                  delta: float, inflations: tuple[float, ...] = INFLATIONS) -> float | None:
+    """Return the smallest inflated :math:`\\gamma^2` for which eq. ``eq_lmi`` holds.
+
+    The LMI is rebuilt from ``P`` in numpy; it must hold with the margin ``MARGIN``
+    relative to the size of its entries, and ``P`` must be positive definite with the same
+    relative margin. None when no inflation in ``inflations`` passes (a saved, already
+    inflated value is rechecked with ``(0.0,) + INFLATIONS``).
+    """
+    if not (np.all(np.isfinite(P)) and math.isfinite(gamma2) and gamma2 > 0.0):
+        return None
+    p_eig = np.linalg.eigvalsh(P)
+    if p_eig[0] <= MARGIN * max(1.0, abs(p_eig[-1])):
+        return None
+    for inflation in inflations:
+        g2 = gamma2 * (1.0 + inflation)
+        lam = lmi_matrix(ncs, protocol, P, g2, k, delta)
+        scale = max(1.0, float(np.max(np.abs(lam))))
+        if np.linalg.eigvalsh(lam)[-1] <= -MARGIN * scale:
+            return g2
+    return None
+
+
+def prove_exact(ncs: LinearNCS, protocol: Protocol, point: KPoint, delta: float) -> KPoint:
+    """Try to turn a numerically checked point into an exact proof.
+
+    Rebuilds :math:`-\\Lambda`, :math:`P` and
+    :math:`(\\underline\\alpha_W L_k)^2 I - M_W^2 (1-k)^2 F^\\top F` in rational
+    arithmetic and requires each to be positive definite. Returns the point with
+    ``verified='exact'`` when all three hold, else unchanged.
+    """
+    if point.verified != 'numeric' or point.certificate is None:
         return point
+    if ncs.n_x + ncs.n_e > EXACT_MAX_SIZE:
+        return point
+    A, E, C, F = (ncs.exact[key] for key in ('A', 'E', 'C', 'F'))
+    P = np.array([[Fraction(v) for v in row] for row in point.certificate['P']],
+                 dtype=object)
+    P = (P + P.T) / 2
+    g2 = Fraction(point.certificate['gamma2'])
+    k = Fraction(point.k)
+    d2 = Fraction(repr(delta)) ** 2
+    m2 = _m_w2_exact(protocol)
+    a2 = Fraction(repr(protocol.alpha_W)) ** 2
+    eye_x, eye_e = _eye_exact(ncs.n_x), _eye_exact(ncs.n_e)
+    top_left = A.T @ P + P @ A + eye_x * d2 + (C.T @ C) * m2
+    top_right = (C.T @ F) * (k * m2) + P @ E
+    bottom = eye_e * (-a2 * (g2 - d2)) + (F.T @ F) * (m2 * k * k)
+    neg_lam = -np.block([[top_left, top_right], [top_right.T, bottom]])
+    L = Fraction(point.L)
+    l_gap = eye_e * (a2 * L * L) - (F.T @ F) * (m2 * (1 - k) ** 2)
+    if is_positive_definite_exact(P) and is_positive_definite_exact(neg_lam) \
+            and (ncs.n_e == 0 or is_positive_definite_exact(l_gap)):
+        return replace(point, verified='exact')
+    return point
+
+
 
 
 def require_feasible(point: KPoint | None, delta: float, what: str) -> KPoint:
