@@ -82,7 +82,7 @@ def certify(model: Model, deltas: Sequence[float] | None = None, method: str = '
             status = sorted({p.status for p in found.points})
             failures.append((delta, f'no MATI can be certified for delta={delta:g}: the '
                                     f'{"LMI" if model.kind == "linear" else "SOS program"} '
-                                    f'is infeasible for every k tried (solver status: '
+                                    f'gave no checked certificate for any k tried (solver status: '
                                     f'{", ".join(status)})'))
             continue
         best = program.prove_exact(found.best, delta)

@@ -48,6 +48,10 @@ INFLATIONS = (1e-7, 1e-6, 1e-5, 1e-4, 1e-3)
 MARGIN = 1e-10
 #: Lower bound P >= P_FLOOR I imposed in the program (cvxpy has no strict inequalities).
 P_FLOOR = 1e-7
+#: The program asks for Lambda <= -LMI_SLACK I, not Lambda <= 0. Without this slack an
+#: interior-point solver may return Lambda tight (to its tolerance, ~1e-9 positive) in a
+#: direction without an e-component, where inflating gamma cannot restore the sign.
+LMI_SLACK = 1e-6
 #: L_k is rounded up by this relative amount so that the exact check of eq_L_lin is strict.
 L_INFLATION = 1e-12
 #: Above this size (n_x + n_e) the exact proof is skipped: rational elimination gets slow.
@@ -154,7 +158,8 @@ class LmiProgram:
         bottom = -a2 * g2 * np.eye(n_e) + a2 * self._d2 * np.eye(n_e) \
             + self._k2 * (m2 * F.T @ F)
         lam = cp.bmat([[top_left, top_right], [top_right.T, bottom]])
-        constraints = [0.5 * (lam + lam.T) << 0, P >> P_FLOOR * np.eye(n_x)]
+        constraints = [0.5 * (lam + lam.T) << -LMI_SLACK * np.eye(n_x + n_e),
+                       P >> P_FLOOR * np.eye(n_x)]
         self._problem = cp.Problem(cp.Minimize(g2), constraints)
         if not self._problem.is_dpp():  # pragma: no cover - guards the formulation
             raise RuntimeError('the LMI is not DPP: it would be recompiled at every solve')
@@ -180,8 +185,8 @@ class LmiProgram:
                 warnings.simplefilter('ignore')
                 self._problem.solve(solver=self.solver)
             status = self._problem.status
-        except cp.error.SolverError as exc:
-            status = f'solver error: {exc}'
+        except cp.error.SolverError:
+            status = 'solver_error'
         finally:
             self.solve_seconds += time.perf_counter() - start
         if status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) or self._g2.value is None:

@@ -1,0 +1,121 @@
+"""The LMI certificate (eq_lmi): the paper's Table 1, the checks, and the k search."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from mati_monitor.certify import certify, recheck
+from mati_monitor.lmi import LmiProgram, check_numeric, lmi_matrix, prove_exact
+from mati_monitor.model import load_model
+
+# Table tab_lin of Hertneck & Allgoewer (2021): delta, tau baseline (k = 0), tau Corollary 1.
+TABLE_1 = [(2.0, 0.044, 0.0536), (1.0, 0.0743, 0.1071), (0.5, 0.1071, 0.2141),
+           (0.2, 0.1337, 0.2785), (0.1, 0.1399, 0.2817)]
+
+
+def _rounding(printed: float) -> float:
+    """Half a unit in the last printed digit of a Table 1 entry."""
+    decimals = len(repr(printed).split('.')[1])
+    return 0.5 * 10.0 ** (-decimals)
+
+
+@pytest.fixture(scope='module', params=['example2_tod.yaml', 'example2_ncs.yaml'])
+def table(request):
+    from pathlib import Path
+    model = load_model(Path(__file__).resolve().parents[1] / 'config' / request.param)
+    return model, certify(model)
+
+
+@pytest.mark.parametrize('row', TABLE_1, ids=[f'delta={r[0]}' for r in TABLE_1])
+def test_table_1(table, row):
+    model, cert = table
+    delta, tau_base, tau_improved = row
+    result = cert.result_for(delta)
+    assert result is not None
+    assert abs(result.baseline.mati_s - tau_base) <= _rounding(tau_base) + 1e-12
+    assert result.improved.mati_s == pytest.approx(tau_improved, rel=5e-3)
+    assert result.baseline.k == 0.0
+    assert result.verified == 'exact'
+    assert result.solves <= 60
+
+
+def test_improved_at_paper_k_for_large_delta(table):
+    # For delta = 2, 1, 0.5 the paper's optimum is at the end of the grid, k = 0.999.
+    _, cert = table
+    for delta in (2.0, 1.0, 0.5):
+        assert cert.result_for(delta).improved.k == pytest.approx(0.999)
+
+
+@pytest.fixture(scope='module')
+def example2():
+    from pathlib import Path
+    model = load_model(Path(__file__).resolve().parents[1] / 'config' / 'example2_tod.yaml')
+    return model, LmiProgram(model.loop, model.protocol)
+
+
+def test_solution_satisfies_lmi_with_margin(example2):
+    model, program = example2
+    point = program.solve(0.5, 0.2)
+    assert point.verified == 'numeric'
+    P = np.array(point.certificate['P'])
+    lam = lmi_matrix(model.loop, model.protocol, P, point.gamma ** 2, 0.5, 0.2)
+    assert np.linalg.eigvalsh(lam)[-1] < 0
+    assert np.linalg.eigvalsh(P)[0] > 0
+    # The checked gamma is the solver's, inflated by a tiny relative amount only.
+    assert point.gamma ** 2 >= point.certificate['gamma2_solver']
+    assert point.gamma ** 2 <= point.certificate['gamma2_solver'] * (1 + 1e-3)
+
+
+def test_perturbed_P_is_rejected(example2):
+    model, program = example2
+    point = program.solve(0.5, 0.2)
+    P = np.array(point.certificate['P'])
+    gamma2 = point.certificate['gamma2']
+    assert check_numeric(model.loop, model.protocol, P, gamma2, 0.5, 0.2) is not None
+    for bad in (0.5 * P, P + np.diag([0.0, 0.3]), -P, P + np.array([[0, 5.0], [5.0, 0]])):
+        assert check_numeric(model.loop, model.protocol, bad, gamma2, 0.5, 0.2) is None
+        forged = dataclasses.replace(point, certificate=dict(point.certificate, P=bad.tolist()))
+        assert prove_exact(model.loop, model.protocol, forged, 0.2).verified == 'numeric'
+    # A gamma below the optimum cannot be certified either.
+    assert check_numeric(model.loop, model.protocol, P, 0.9 * gamma2, 0.5, 0.2) is None
+    assert prove_exact(model.loop, model.protocol, point, 0.2).verified == 'exact'
+
+
+def test_recheck_rejects_a_tampered_certificate(example2):
+    model, _ = example2
+    cert = certify(model, [0.2])
+    assert recheck(model, cert).results[0].improved.verified == 'exact'
+    result = cert.results[0]
+    P = np.array(result.improved.certificate['P']) * 0.5
+    bad_point = dataclasses.replace(result.improved,
+                                    certificate=dict(result.improved.certificate,
+                                                     P=P.tolist()))
+    tampered = dataclasses.replace(cert, results=(dataclasses.replace(result,
+                                                                      improved=bad_point),))
+    again = recheck(model, tampered).results[0].improved
+    assert again.verified == 'failed' and again.mati_s == 0.0 and not again.ok
+
+
+def test_adaptive_reaches_grid_within_0_1_percent(example2):
+    model, program = example2
+    grid = certify(model, method='grid', program=program)
+    adaptive = certify(model, method='adaptive', program=program)
+    for g, a in zip(grid.results, adaptive.results, strict=True):
+        assert a.solves <= 60 < g.solves
+        assert a.improved.mati_s >= g.improved.mati_s * (1 - 1e-3)
+        assert g.improved.mati_s == pytest.approx(a.improved.mati_s, rel=1e-3)
+
+
+def test_certificate_json_round_trip(tmp_path, example2):
+    model, _ = example2
+    cert = certify(model, [0.1])
+    path = cert.save(tmp_path / 'cert.json')
+    from mati_monitor.certificate import Certificate
+    loaded = Certificate.load(path)
+    assert loaded.model_digest == model.digest
+    assert loaded.results[0].improved.mati_s == cert.results[0].improved.mati_s
+    rechecked = recheck(model, loaded)
+    assert rechecked.results[0].improved.mati_s == pytest.approx(
+        cert.results[0].improved.mati_s, rel=1e-12)
+    assert not list(tmp_path.glob('*.part'))

@@ -1,0 +1,140 @@
+"""Model files: the ZOH derivation of (A, E, C, F) against a simulation, and bad input."""
+
+import numpy as np
+import pytest
+
+from mati_monitor.errors import ModelError
+from mati_monitor.model import load_model, ncs_from_plant_controller, parse_model
+
+RNG = np.random.default_rng(7)
+PLANT = {'A': [[-1.0, 0.5], [0.2, -2.0]], 'B': [[1.0], [0.5]], 'C': [[1.0, 0.3], [0.0, 1.0]]}
+CONTROLLER = {'A': [[-3.0]], 'B': [[0.5, -0.25]], 'C': [[1.5]], 'D': [[-0.4, 0.2]]}
+
+
+def _simulate_rates(networked, x, hats, h=1e-5):
+    """Finite-difference x' and e' of the sampled loop with the networked values held."""
+    Ap, Bp, Cp = (np.array(PLANT[k]) for k in 'ABC')
+    Ac, Bc, Cc, Dc = (np.array(CONTROLLER[k]) for k in 'ABCD')
+    n_p = 2
+
+    def signals(state):
+        xp, xc = state[:n_p], state[n_p:]
+        y = Cp @ xp
+        y_hat = hats['y'] if networked in ('outputs', 'both') else y
+        u = Cc @ xc + Dc @ y_hat
+        u_hat = hats['u'] if networked in ('inputs', 'both') else u
+        xdot = np.concatenate([Ap @ xp + Bp @ u_hat, Ac @ xc + Bc @ y_hat])
+        parts = []
+        if networked in ('outputs', 'both'):
+            parts.append(hats['y'] - y)
+        if networked in ('inputs', 'both'):
+            parts.append(hats['u'] - u)
+        return xdot, np.concatenate(parts)
+
+    def rk4(state, dt):
+        k1 = signals(state)[0]
+        k2 = signals(state + dt / 2 * k1)[0]
+        k3 = signals(state + dt / 2 * k2)[0]
+        k4 = signals(state + dt * k3)[0]
+        return state + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+
+    xdot, e = signals(x)
+    e_dot = (signals(rk4(x, h))[1] - signals(rk4(x, -h))[1]) / (2 * h)
+    return xdot, e, e_dot
+
+
+@pytest.mark.parametrize('networked', ['outputs', 'inputs', 'both'])
+def test_derivation_matches_simulation(networked):
+    ncs, _ = ncs_from_plant_controller(PLANT, CONTROLLER, networked)
+    for _ in range(5):
+        x = RNG.normal(size=3)
+        hats = {'y': RNG.normal(size=2), 'u': RNG.normal(size=1)}
+        xdot, e, e_dot = _simulate_rates(networked, x, hats)
+        np.testing.assert_allclose(ncs.A @ x + ncs.E @ e, xdot, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(ncs.C @ x + ncs.F @ e, e_dot, rtol=1e-6, atol=1e-7)
+
+
+def test_example2_is_the_papers_ncs(config_dir):
+    m = load_model(config_dir / 'example2_tod.yaml')
+    Ap = np.array([[-4, 1], [-2, 3]]) / 5
+    Bp = np.array([[-1.0], [2.0]])
+    K = np.array([[-0.2, 0.5]])
+    A = Ap - Bp @ K
+    np.testing.assert_allclose(m.loop.A, A, atol=1e-15)
+    np.testing.assert_allclose(m.loop.E, -Bp @ K, atol=1e-15)
+    np.testing.assert_allclose(m.loop.C, -A, atol=1e-15)
+    np.testing.assert_allclose(m.loop.F, Bp @ K, atol=1e-15)
+    assert sorted(np.linalg.eigvals(A).real) == pytest.approx([-1.0, -0.4])
+    assert m.nodes == ((0,), (1,)) and m.protocol.name == 'TOD'
+    # Exact copies hold the decimals of the file: -0.8 + 0.2 * ... without rounding.
+    assert str(m.loop.exact['A'][0, 1]) == '7/10'
+
+
+def test_ncs_form_has_the_same_digest_content(config_dir):
+    a = load_model(config_dir / 'example2_tod.yaml')
+    b = load_model(config_dir / 'example2_ncs.yaml')
+    for key in 'AECF':
+        assert (a.loop.exact[key] == b.loop.exact[key]).all()
+
+
+BASE = {'plant': {'A': [[-1.0]], 'B': [[1.0]]}, 'controller': {'D': [[-1.0]]},
+        'network': {'nodes': 1, 'protocol': 'TOD'}, 'certify': {'delta': 0.1}}
+
+
+def _with(path, value):
+    import copy
+    doc = copy.deepcopy(BASE)
+    target = doc
+    for key in path[:-1]:
+        target = target[key]
+    target[path[-1]] = value
+    return doc
+
+
+@pytest.mark.parametrize('doc, match', [
+    (_with(('plant', 'A'), [[-1.0, 0.0], [1.0]]), r'plant\.A: ragged matrix'),
+    (_with(('plant', 'A'), [['a']]), r'plant\.A: entries must be numbers'),
+    (_with(('plant', 'A'), [[float('nan')]]), r'plant\.A: entries must be finite'),
+    (_with(('plant', 'B'), [[1.0, 2.0], [3.0, 4.0]]), r'plant\.B: expected shape \(1, 2\)'),
+    (_with(('controller', 'D'), [[1.0, 2.0]]), r'controller\.D: expected shape \(1, 1\) but '
+                                               r'found \(1, 2\)'),
+    (_with(('network', 'nodes'), [[0], [0]]), 'not a partition'),
+    (_with(('network', 'nodes'), 2), 'one signal per node'),
+    (_with(('network', 'protocol'), 'CSMA'), "unknown protocol 'CSMA'"),
+    (_with(('network', 'protocol'), {'lambda': 1.5, 'M_W': 1, 'alpha_W': 1}),
+     r'lambda must be a number in \[0, 1\)'),
+    (_with(('network', 'networked'), 'sensors'), 'networked must be one of'),
+    (_with(('certify', 'delta'), -0.1), 'delta must be a number > 0'),
+    (_with(('certify', 'delta'), [0.1, 0]), 'delta must be a number > 0'),
+    (_with(('controller', 'D'), [[1.5]]), 'not stable without the network'),
+    (_with(('plant', 'X'), 1), r'unknown key\(s\) X'),
+    ({'plant': BASE['plant'], 'network': BASE['network'], 'certify': BASE['certify']},
+     'needs a controller'),
+    ({'network': BASE['network'], 'certify': BASE['certify']}, 'give exactly one of'),
+    ([1, 2], 'expected a mapping'),
+])
+def test_bad_models(doc, match):
+    with pytest.raises(ModelError, match=match):
+        parse_model(doc, 'bad.yaml')
+
+
+def test_sampled_data_needs_one_node():
+    doc = _with(('plant', 'A'), [[-1.0, 0.0], [0.0, -1.0]])
+    doc['plant']['B'] = [[1.0], [0.0]]
+    doc['controller']['D'] = [[-1.0, 0.0]]
+    doc['network'] = {'nodes': [[0], [1]], 'protocol': 'sampled-data'}
+    with pytest.raises(ModelError, match='sampled-data needs exactly one node'):
+        parse_model(doc, 'bad.yaml')
+
+
+def test_file_errors(tmp_path):
+    with pytest.raises(ModelError, match='model file not found'):
+        load_model(tmp_path / 'nope.yaml')
+    bad = tmp_path / 'syntax.yaml'
+    bad.write_text('plant:\n  A: [[1, 2]\n')
+    with pytest.raises(ModelError, match=r'YAML error at line \d+'):
+        load_model(bad)
+    unsafe = tmp_path / 'unsafe.yaml'
+    unsafe.write_text("plant: !!python/object/apply:os.system ['echo hacked']\n")
+    with pytest.raises(ModelError, match='YAML error'):
+        load_model(unsafe)
