@@ -1,0 +1,17 @@
+# Parameters of the mati_monitor node (ros__parameters form):
+#   ros2 run mati_monitor mati_monitor --ros-args --params-file config/params.yaml
+#   mati_monitor --ros-args --params-file config/params.yaml   (console script)
+# Relative paths are relative to the working directory of the node.
+mati_monitor:
+  ros__parameters:
+    config: config/loops_example2.yaml  # loop config file (required)
+    status_topic: /mati_status          # DiagnosticArray verdicts (also sent to /diagnostics)
+    status_period: 1.0                  # s between periodic status messages
+    error_hold_s: 1.0                   # s that ERROR and WARN stay latched
+    log_dir: ~/.ros/mati_monitor        # MCAP evidence files: <log_dir>/<loop>/<UTC>_<loop>.mcap
+    pre_trigger_s: 2.0                  # s of messages kept before a violation
+    post_trigger_s: 2.0                 # s recorded after it
+    record: events                      # events | all | off
+    max_log_bytes: 1000000000           # disk budget of log_dir (oldest event files go first)
+    use_certificate_cache: true         # reuse a saved certificate if the model digest matches
+    use_sim_time: false                 # true to follow /clock (bags played with --clock)
