@@ -1,0 +1,407 @@
+"""The ``mati_monitor`` ROS 2 node: a thin rclpy adapter around the ROS-free core.
+
+It loads the loop config, takes each loop's checked MATI (:mod:`mati_monitor.plan`),
+subscribes raw to every channel, feeds ``(stamp, channel, receive time)`` to a
+:class:`~mati_monitor.monitor.LoopMonitor`, arms a watchdog timer for the silence deadline,
+publishes ``diagnostic_msgs/DiagnosticArray`` on ``/mati_status`` and ``/diagnostics``, and
+hands raw messages and violations to the evidence recorder.
+
+Run it as ``mati_monitor --ros-args -p config:=loops.yaml`` (console script),
+``ros2 run mati_monitor mati_monitor --ros-args --params-file config/params.yaml`` or with
+``launch/mati_monitor.launch.py`` on a full ROS install. Exit codes: 0 after SIGINT/SIGTERM,
+2 for a bad configuration (one line in the log, no traceback).
+"""
+
+import importlib
+import os
+import sys
+import time
+from pathlib import Path
+
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rclpy.exceptions import NameValidationException, ParameterException
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import serialize_message
+
+from mati_monitor.cdr import MalformedMessage, header_stamp_ns
+from mati_monitor.diagnostics import status_report
+from mati_monitor.errors import EXIT_OK, EXIT_USAGE, ConfigError, MatiError
+from mati_monitor.loops import load_loops, monitor_for
+from mati_monitor.monitor import NS_PER_S, GapClosed, LevelChange, OrderError, TimeReset, Violation
+from mati_monitor.plan import plan_loop
+
+__all__ = ['MatiMonitorNode', 'main', 'message_class']
+
+#: Subscriptions: best effort connects to reliable and best-effort publishers alike.
+SUBSCRIPTION_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
+                              reliability=ReliabilityPolicy.BEST_EFFORT,
+                              durability=DurabilityPolicy.VOLATILE)
+#: Status: reliable, so that reliable and best-effort subscribers both connect.
+STATUS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                        reliability=ReliabilityPolicy.RELIABLE,
+                        durability=DurabilityPolicy.VOLATILE)
+
+_LEVEL_BYTES = (DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR,
+                DiagnosticStatus.STALE)
+_DISCOVERY_PERIOD_S = 0.5
+_MIN_TIMER_NS = 100_000
+# At most one violation log line per loop and second; the first is always shown.
+_LOG_THROTTLE_NS = NS_PER_S
+
+
+def message_class(msg_type: str):
+    """Import the Python class of ``pkg/msg/Type``.
+
+    Raises
+    ------
+    ConfigError
+        When the package or type cannot be imported.
+    """
+    parts = msg_type.split('/')
+    if len(parts) == 2:
+        parts = [parts[0], 'msg', parts[1]]
+    if len(parts) != 3 or parts[1] != 'msg':
+        raise ConfigError(f'message type {msg_type!r} is not of the form pkg/msg/Type')
+    try:
+        module = importlib.import_module(f'{parts[0]}.msg')
+        return getattr(module, parts[2])
+    except (ImportError, AttributeError):
+        raise ConfigError(f'unknown message type {msg_type!r}: is its package installed and '
+                          'sourced?') from None
+
+
+def has_header(cls) -> bool:
+    """Whether a message class has ``std_msgs/Header header`` as its first field."""
+    fields = list(cls.get_fields_and_field_types().items())
+    return bool(fields) and fields[0] == ('header', 'std_msgs/Header')
+
+
+class _Loop:
+    """Runtime state of one monitored loop inside the node."""
+
+    def __init__(self, plan, monitor, clock_is_ros: bool) -> None:
+        self.plan = plan
+        self.monitor = monitor
+        self.clock_is_ros = clock_is_ros
+        self.timer = None
+        self.recorder = None
+        self.malformed = 0
+        self.pending: dict[int, str] = {}     # channel index -> topic still to subscribe
+        self.last_log_ns = -_LOG_THROTTLE_NS
+        self.suppressed = 0
+
+
+class MatiMonitorNode(Node):
+    """Monitor live transmission intervals of networked loops against their certified MATI."""
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__('mati_monitor', **kwargs)
+        self._declare_parameters()
+        self._loops: list[_Loop] = []
+        self._mati_subscriptions = []
+        self._closed = False
+        config = self.get_parameter('config').value
+        if not config:
+            raise ConfigError('parameter config is empty: set it to a loop config file, e.g. '
+                              '--ros-args -p config:=loops.yaml')
+        self._status_topic = self.get_parameter('status_topic').value
+        self._status_pub = self.create_publisher(DiagnosticArray, self._status_topic,
+                                                 STATUS_QOS)
+        self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', STATUS_QOS)
+        error_hold_ns = round(self.get_parameter('error_hold_s').value * NS_PER_S)
+        use_cache = self.get_parameter('use_certificate_cache').value
+        for loop_cfg in load_loops(config):
+            stamps = {chan.stamp for chan in loop_cfg.channels}
+            if len(stamps) > 1:
+                raise ConfigError(f'loop {loop_cfg.name}: all channels of a loop must use the '
+                                  'same stamp source (header or receive)')
+            plan = plan_loop(loop_cfg, use_cache=use_cache, log=self.get_logger().info)
+            monitor = monitor_for(loop_cfg, plan.mati_ns, plan.protocol, error_hold_ns)
+            self._loops.append(_Loop(plan, monitor, clock_is_ros=stamps == {'header'}))
+        self._setup_recorders()
+        for loop in self._loops:
+            for index, chan in enumerate(loop.plan.config.channels):
+                if chan.msg_type is None:
+                    loop.pending[index] = chan.topic
+                else:
+                    self._subscribe(loop, index, chan.msg_type)
+            loop.timer = self.create_timer(loop.plan.mati_ns / NS_PER_S,
+                                           lambda lp=loop: self._on_watchdog(lp))
+        if any(loop.pending for loop in self._loops):
+            self._discover()
+            self._discovery_timer = self.create_timer(_DISCOVERY_PERIOD_S, self._discover)
+        period = self.get_parameter('status_period').value
+        self._status_timer = self.create_timer(period, self._on_status_timer)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self._publish_status()
+
+    # ------------------------------------------------------------------ set-up
+
+    def _declare_parameters(self) -> None:
+        def declare(name, default, description, dynamic=False):
+            descriptor = ParameterDescriptor(description=description, dynamic_typing=dynamic)
+            self.declare_parameter(name, default, descriptor)
+
+        declare('config', '', 'Loop config file (YAML): loops, their models and channels.')
+        declare('status_topic', '/mati_status', 'Topic of the DiagnosticArray verdicts.')
+        declare('status_period', 1.0, 'Seconds between periodic status messages (also sent '
+                'at once on every change of level).')
+        declare('error_hold_s', 1.0, 'Seconds ERROR (and WARN) stay latched after the event.')
+        declare('log_dir', '~/.ros/mati_monitor', 'Directory of the MCAP evidence files.')
+        declare('pre_trigger_s', 2.0, 'Seconds of messages kept before a violation.')
+        declare('post_trigger_s', 2.0, 'Seconds of messages recorded after a violation.')
+        # Dynamically typed: YAML and --ros-args read a bare `off` as the boolean false.
+        declare('record', 'events', "Recording mode: 'events' (files around violations), "
+                "'all' (everything, split by size) or 'off'.", dynamic=True)
+        declare('max_log_bytes', 1_000_000_000, 'Disk budget of log_dir; the oldest event '
+                'files are deleted first.')
+        declare('use_certificate_cache', True, 'Reuse a saved certificate whose model digest '
+                'matches (it is checked again on load).')
+        if not self.has_parameter('use_sim_time'):
+            self.declare_parameter('use_sim_time', False)
+
+    def _on_set_parameters(self, params) -> SetParametersResult:
+        # The loops and their certificates are set up once; changing them needs a restart.
+        fixed = {'config', 'status_topic', 'log_dir', 'record', 'error_hold_s',
+                 'pre_trigger_s', 'post_trigger_s', 'max_log_bytes', 'use_certificate_cache'}
+        for param in params:
+            if param.name in fixed:
+                return SetParametersResult(successful=False,
+                                           reason=f'{param.name} is read at start only')
+            if param.name == 'status_period':
+                if param.type_ != Parameter.Type.DOUBLE or param.value <= 0:
+                    return SetParametersResult(successful=False,
+                                               reason='status_period must be a number > 0')
+                self._status_timer.timer_period_ns = round(param.value * NS_PER_S)
+        return SetParametersResult(successful=True)
+
+    def _setup_recorders(self) -> None:
+        mode = self.get_parameter('record').value
+        if mode is False:
+            mode = 'off'
+        if mode not in ('events', 'all', 'off'):
+            raise ConfigError(f"parameter record must be 'events', 'all' or 'off', found "
+                              f'{mode!r}')
+        if mode == 'off':
+            return
+        from mati_monitor.recorder import EventRecorder
+        log_dir = Path(os.path.expanduser(self.get_parameter('log_dir').value))
+        for loop in self._loops:
+            loop.recorder = EventRecorder(
+                loop.plan.config.name, log_dir, mode=mode,
+                pre_trigger_ns=round(self.get_parameter('pre_trigger_s').value * NS_PER_S),
+                post_trigger_ns=round(self.get_parameter('post_trigger_s').value * NS_PER_S),
+                max_log_bytes=int(self.get_parameter('max_log_bytes').value),
+                status_topic=self._status_topic)
+            if loop.recorder.error:
+                self.get_logger().error(f'loop {loop.plan.config.name}: recording disabled: '
+                                        f'{loop.recorder.error}')
+        self._poll_timer = self.create_timer(0.2, self._poll_recorders)
+
+    def _subscribe(self, loop: _Loop, index: int, msg_type: str) -> None:
+        chan = loop.plan.config.channels[index]
+        cls = message_class(msg_type)
+        use_header = chan.stamp == 'header'
+        if use_header and not has_header(cls):
+            raise ConfigError(f'loop {loop.plan.config.name}: channel {chan.topic} has type '
+                              f'{msg_type} without a header; use stamp: receive')
+        full_type = msg_type if msg_type.count('/') == 2 else msg_type.replace('/', '/msg/')
+        callback = self._make_callback(loop, index, chan.topic, full_type, use_header)
+        self._mati_subscriptions.append(self.create_subscription(
+            cls, chan.topic, callback, SUBSCRIPTION_QOS, raw=True))
+        self.get_logger().info(f'loop {loop.plan.config.name}: subscribed to {chan.topic} '
+                               f'({full_type}, node {chan.node}, stamp {chan.stamp})')
+
+    def _discover(self) -> None:
+        known = dict(self.get_topic_names_and_types())
+        for loop in self._loops:
+            for index, topic in list(loop.pending.items()):
+                name = self.resolve_topic_name(topic)
+                types = known.get(name)
+                if not types:
+                    continue
+                if len(types) > 1:
+                    self.get_logger().error(f'{name} carries several types {types}: give the '
+                                            'type in the loop config', once=True)
+                    continue
+                del loop.pending[index]
+                try:
+                    self._subscribe(loop, index, types[0])
+                except ConfigError as exc:
+                    self.get_logger().error(str(exc))
+                    raise
+        if not any(loop.pending for loop in self._loops) and \
+                getattr(self, '_discovery_timer', None) is not None:
+            self._discovery_timer.cancel()
+
+    # ------------------------------------------------------------------ hot path
+
+    def _make_callback(self, loop: _Loop, index: int, topic: str, msg_type: str,
+                       use_header: bool):
+        observe = loop.monitor.observe
+        recorder_add = loop.recorder.add if loop.recorder is not None else None
+
+        def callback(data: bytes, info) -> None:
+            recv = info['received_timestamp']
+            if use_header:
+                try:
+                    stamp = header_stamp_ns(data)
+                except MalformedMessage:
+                    loop.malformed += 1
+                    return
+            else:
+                stamp = recv
+            if recorder_add is not None:
+                recorder_add(topic, msg_type, data, recv, info['source_timestamp'])
+            events = observe(stamp, index, recv)
+            loop.timer.reset()
+            if events:
+                self._handle(loop, events)
+
+        return callback
+
+    def _now_ns(self, loop: _Loop) -> int:
+        return self.get_clock().now().nanoseconds if loop.clock_is_ros else time.time_ns()
+
+    def _on_watchdog(self, loop: _Loop) -> None:
+        now = self._now_ns(loop)
+        events = loop.monitor.check_deadline(now, time.time_ns())
+        if events:
+            self._handle(loop, events)
+        wake = loop.monitor.next_wakeup_ns()
+        period = loop.plan.mati_ns if wake is None or wake <= now else wake - now
+        period = max(period, _MIN_TIMER_NS)
+        if loop.timer.timer_period_ns != period:
+            loop.timer.timer_period_ns = period
+            loop.timer.reset()
+
+    def _handle(self, loop: _Loop, events) -> None:
+        name = loop.plan.config.name
+        publish = False
+        now = self._now_ns(loop)
+        for event in events:
+            if isinstance(event, Violation):
+                self._log_violation(loop, event, now)
+                if loop.recorder is not None:
+                    loop.recorder.trigger(_violation_info(event), now_ns=time.time_ns())
+            elif isinstance(event, LevelChange):
+                publish = True
+            elif isinstance(event, GapClosed):
+                self.get_logger().info(
+                    f'loop {name}: silence ended after {event.interval_ns / NS_PER_S:.4g} s '
+                    f'(MATI {event.mati_ns / NS_PER_S:.4g} s) on {event.channel}')
+            elif isinstance(event, TimeReset):
+                self.get_logger().warning(
+                    f'loop {name}: time jumped back by {event.jump_ns / NS_PER_S:.4g} s on '
+                    f'{event.channel}: statistics continue, the sequence restarts')
+            elif isinstance(event, OrderError):
+                self.get_logger().warning(
+                    f'loop {name}: round-robin order broken: node {event.node} sent on '
+                    f'{event.channel}, node {event.expected_node} was due',
+                    throttle_duration_sec=1.0)
+        if publish:
+            self._publish_status()
+
+    def _log_violation(self, loop: _Loop, event: Violation, now: int) -> None:
+        if now - loop.last_log_ns < _LOG_THROTTLE_NS:
+            loop.suppressed += 1
+            return
+        more = f' ({loop.suppressed} more since the last report)' if loop.suppressed else ''
+        loop.last_log_ns, loop.suppressed = now, 0
+        what = 'silence' if event.kind == 'silence' else 'interval'
+        between = (f'after {event.prev_channel}' if event.channel is None
+                   else f'between {event.prev_channel} and {event.channel}')
+        self.get_logger().warning(
+            f'MATI violated on loop {loop.plan.config.name}: {what} '
+            f'{event.interval_ns / NS_PER_S:.4g} s > MATI {event.mati_ns / NS_PER_S:.4g} s '
+            f'{between} (stamp {event.prev_stamp_ns / NS_PER_S:.3f} s){more}')
+
+    # ------------------------------------------------------------------ status
+
+    def _on_status_timer(self) -> None:
+        self._publish_status()
+
+    def _poll_recorders(self) -> None:
+        now = time.time_ns()
+        for loop in self._loops:
+            if loop.recorder is not None:
+                loop.recorder.poll(now)
+
+    def _publish_status(self) -> None:
+        stamp = self.get_clock().now().to_msg()
+        array = DiagnosticArray()
+        array.header.stamp = stamp
+        for loop in self._loops:
+            status = loop.monitor.status(self._now_ns(loop))
+            notes = []
+            if loop.pending:
+                notes.append('waiting for the type of ' + ', '.join(loop.pending.values()))
+            if loop.malformed:
+                notes.append(f'{loop.malformed} malformed message(s) skipped')
+            if loop.recorder is not None and loop.recorder.error:
+                notes.append(f'recording disabled: {loop.recorder.error}')
+            report = status_report(status, loop.plan, '; '.join(notes) or None)
+            msg = DiagnosticStatus(level=_LEVEL_BYTES[report.level], name=report.name,
+                                   message=report.message, hardware_id=report.hardware_id,
+                                   values=[KeyValue(key=k, value=v) for k, v in report.values])
+            array.status.append(msg)
+            if loop.recorder is not None:
+                own = DiagnosticArray()
+                own.header.stamp = stamp
+                own.status.append(msg)
+                loop.recorder.add_status(serialize_message(own), time.time_ns())
+        self._status_pub.publish(array)
+        self._diag_pub.publish(array)
+
+    # ------------------------------------------------------------------ shutdown
+
+    def close(self) -> None:
+        """Finish open evidence files (called on SIGINT/SIGTERM before the node goes)."""
+        if self._closed:
+            return
+        self._closed = True
+        for loop in self._loops:
+            if loop.recorder is not None:
+                for path in loop.recorder.close():
+                    self.get_logger().info(f'evidence written: {path}')
+
+
+def _violation_info(event: Violation) -> dict:
+    return {'loop': event.loop, 'kind': event.kind, 'interval_s': event.interval_ns / NS_PER_S,
+            'mati_s': event.mati_ns / NS_PER_S, 'stamp_ns': event.stamp_ns,
+            'prev_stamp_ns': event.prev_stamp_ns, 'channel': event.channel or '',
+            'prev_channel': event.prev_channel or ''}
+
+
+def _one_line(exc: Exception) -> str:
+    return ' '.join(str(exc).split())
+
+
+def main(args=None) -> int:
+    """Run the node until SIGINT/SIGTERM (exit 0); a bad configuration exits 2."""
+    rclpy.init(args=args)
+    node = None
+    code = EXIT_OK
+    try:
+        node = MatiMonitorNode()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except (MatiError, ParameterException, NameValidationException) as exc:
+        print(f'mati_monitor: error: {_one_line(exc)}', file=sys.stderr)
+        code = EXIT_USAGE
+    finally:
+        if node is not None:
+            node.close()
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code
+
+
+if __name__ == '__main__':
+    sys.exit(main())
