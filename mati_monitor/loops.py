@@ -1,0 +1,350 @@
+"""Loop configuration: which topics make up each monitored loop, and with which MATI.
+
+One YAML file (read with ``yaml.safe_load`` only) drives both the node and offline replay::
+
+    loops:
+      - name: example2
+        model: example2_tod.yaml        # model file, relative to this config file
+        delta: 0.1                      # which delta's certificate (default: the model's first)
+        mati: null                      # optional fixed MATI in seconds, skips certification
+        warn_ratio: 0.8                 # default 0.8
+        reorder_window: 0.0             # seconds arrivals may be held to merge, default 0
+        channels:
+          - {topic: /plant/x1, type: std_msgs/msg/Header, node: 0, stamp: header}
+          - {topic: /plant/x2, node: 1} # type from the ROS graph; stamp defaults to header
+
+Every error is a one-line :class:`~mati_monitor.errors.ConfigError` naming the file, the loop
+and the field, e.g. ``loops.yaml: loop 'example2': channels[1].topic: ...``.
+"""
+
+import math
+import re
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal
+
+import yaml
+
+from mati_monitor.errors import ConfigError
+from mati_monitor.monitor import NS_PER_S, ChannelSpec, LoopMonitor, MonitorSettings
+
+__all__ = ['ChannelConfig', 'LoopConfig', 'load_loops', 'parse_loops', 'monitor_for',
+           'STAMP_SOURCES', 'is_valid_topic_name', 'is_valid_msg_type']
+
+#: Where a channel's transmission time comes from: the message's ``std_msgs/Header`` stamp, or
+#: the time the monitor received it.
+STAMP_SOURCES = ('header', 'receive')
+
+_TOP_KEYS = {'loops'}
+_LOOP_KEYS = {'name', 'model', 'delta', 'mati', 'warn_ratio', 'reorder_window', 'channels'}
+_CHANNEL_KEYS = {'topic', 'type', 'node', 'stamp'}
+
+# rcl/rmw topic name rules without substitutions: tokens of [A-Za-z0-9_] not starting with a
+# digit, separated by single slashes; absolute ('/a'), relative ('a/b') or private ('~/a').
+_TOKEN = r'[A-Za-z_][A-Za-z0-9_]*'
+_TOPIC_RE = re.compile(rf'(?:/|~/)?{_TOKEN}(?:/{_TOKEN})*|~')
+# Maximum length of a fully qualified topic name (RMW_TOPIC_MAX_NAME_LENGTH, 255 - 8).
+_TOPIC_MAX = 247
+# rosidl: package names are lower-case snake case, message names upper camel case.
+_TYPE_RE = re.compile(r'[a-z][a-z0-9_]*/msg/[A-Z][A-Za-z0-9]*')
+# Loop names end up in diagnostic names and evidence file names.
+_NAME_RE = re.compile(r'[A-Za-z0-9][A-Za-z0-9_.-]*')
+
+
+@dataclass(frozen=True)
+class ChannelConfig:
+    """One topic of a loop.
+
+    Attributes
+    ----------
+    topic : str
+        ROS topic name (absolute, relative or ``~/`` private).
+    msg_type : str or None
+        ``pkg/msg/Type``; None means: take it from the ROS graph.
+    node : int
+        Index of the network node that transmits on this topic (>= 0).
+    stamp : {'header', 'receive'}
+        Use the header stamp, or the receive time, as the transmission time.
+    """
+
+    topic: str
+    msg_type: str | None
+    node: int
+    stamp: Literal['header', 'receive'] = 'header'
+
+
+@dataclass(frozen=True)
+class LoopConfig:
+    """One monitored loop.
+
+    Attributes
+    ----------
+    name : str
+        Loop name (letters, digits, ``_ . -``; unique in the file).
+    model_path : Path or None
+        Model file (resolved against the config file's directory), None with a fixed MATI.
+    delta : float or None
+        Which certified delta to use; None means the model's first.
+    mati_s : float or None
+        Fixed MATI in seconds; when given, no certification is needed.
+    warn_ratio : float
+        In (0, 1]; intervals ``>= warn_ratio * MATI`` are warnings.
+    channels : tuple of ChannelConfig
+        The loop's topics, at least one, topics unique.
+    reorder_window_s : float
+        Seconds an arrival may be held to merge stamps across channels (>= 0).
+    """
+
+    name: str
+    model_path: Path | None
+    delta: float | None
+    mati_s: float | None
+    warn_ratio: float
+    channels: tuple[ChannelConfig, ...]
+    reorder_window_s: float = 0.0
+
+    @property
+    def nodes(self) -> tuple[int, ...]:
+        """The distinct node indices of the channels, sorted."""
+        return tuple(sorted({chan.node for chan in self.channels}))
+
+
+def is_valid_topic_name(name: str) -> bool:
+    """Whether ``name`` is a valid ROS 2 topic name (substitutions ``{...}`` not accepted)."""
+    return (isinstance(name, str) and len(name) <= _TOPIC_MAX
+            and _TOPIC_RE.fullmatch(name) is not None)
+
+
+def is_valid_msg_type(name: str) -> bool:
+    """Whether ``name`` has the form ``pkg/msg/Type``."""
+    return isinstance(name, str) and _TYPE_RE.fullmatch(name) is not None
+
+
+def _number(value: Any, where: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) \
+            or not math.isfinite(value):
+        raise ConfigError(f'{where} must be a number, found {value!r}')
+    return float(value)
+
+
+def _mapping(value: Any, where: str, allowed: set[str]) -> dict:
+    if not isinstance(value, dict):
+        raise ConfigError(f'{where}: expected a mapping, found {_kind(value)}')
+    unknown = sorted(str(key) for key in value if key not in allowed)
+    if unknown:
+        raise ConfigError(f'{where}: unknown key(s) {", ".join(unknown)} '
+                          f'(expected {", ".join(sorted(allowed))})')
+    return value
+
+
+def _kind(value: Any) -> str:
+    return 'nothing' if value is None else type(value).__name__
+
+
+def _channel(data: Any, where: str) -> ChannelConfig:
+    data = _mapping(data, where, _CHANNEL_KEYS)
+    if 'topic' not in data:
+        raise ConfigError(f'{where}: topic is missing')
+    topic = data['topic']
+    if not is_valid_topic_name(topic):
+        raise ConfigError(f'{where}.topic: {topic!r} is not a valid ROS topic name (letters, '
+                          'digits, _ and single /, no token starting with a digit, no trailing /)')
+    msg_type = data.get('type')
+    if msg_type is not None and not is_valid_msg_type(msg_type):
+        raise ConfigError(f'{where}.type: {msg_type!r} is not of the form pkg/msg/Type')
+    if 'node' not in data:
+        raise ConfigError(f'{where}: node is missing (index of the network node, 0, 1, ...)')
+    node = data['node']
+    if isinstance(node, bool) or not isinstance(node, int) or node < 0:
+        raise ConfigError(f'{where}.node must be an integer >= 0, found {node!r}')
+    stamp = data.get('stamp', 'header')
+    if stamp not in STAMP_SOURCES:
+        raise ConfigError(f'{where}.stamp must be header or receive, found {stamp!r}')
+    return ChannelConfig(topic=topic, msg_type=msg_type, node=node, stamp=stamp)
+
+
+def _loop(data: Any, index: int, source: str, base: Path | None) -> LoopConfig:
+    where = f'{source}: loops[{index}]'
+    if isinstance(data, dict) and isinstance(data.get('name'), str):
+        where = f'{source}: loop {data["name"]!r}'
+    data = _mapping(data, where, _LOOP_KEYS)
+    if 'name' not in data:
+        raise ConfigError(f'{where}: name is missing')
+    name = data['name']
+    if not isinstance(name, str) or _NAME_RE.fullmatch(name) is None:
+        raise ConfigError(f'{where}: name must be letters, digits, _ . - (starting with a '
+                          f'letter or digit), found {name!r}')
+
+    mati_s = data.get('mati')
+    if mati_s is not None:
+        mati_s = _number(mati_s, f'{where}: mati')
+        if mati_s <= 0.0:
+            raise ConfigError(f'{where}: mati must be > 0 seconds, found {data["mati"]!r}')
+    model = data.get('model')
+    model_path = None
+    if model is not None:
+        if not isinstance(model, str) or not model:
+            raise ConfigError(f'{where}: model must be a file name, found {model!r}')
+        model_path = Path(model).expanduser()
+        if not model_path.is_absolute() and base is not None:
+            model_path = base / model_path
+        if not model_path.is_file():
+            raise ConfigError(f'{where}: model file not found: {model_path}')
+    if model_path is None and mati_s is None:
+        raise ConfigError(f'{where}: neither model nor mati is given (one of them is needed)')
+    delta = data.get('delta')
+    if delta is not None:
+        if model_path is None:
+            raise ConfigError(f'{where}: delta selects a certificate of the model, but no '
+                              'model is given')
+        delta = _number(delta, f'{where}: delta')
+        if delta <= 0.0:
+            raise ConfigError(f'{where}: delta must be > 0, found {data["delta"]!r}')
+
+    warn_ratio = _number(data.get('warn_ratio', 0.8), f'{where}: warn_ratio')
+    if not 0.0 < warn_ratio <= 1.0:
+        raise ConfigError(f'{where}: warn_ratio must be in (0, 1], found {data["warn_ratio"]!r}')
+    window = _number(data.get('reorder_window', 0.0), f'{where}: reorder_window')
+    if window < 0.0:
+        raise ConfigError(f'{where}: reorder_window must be >= 0 seconds, found {window!r}')
+
+    if 'channels' not in data:
+        raise ConfigError(f'{where}: channels is missing')
+    raw = data['channels']
+    if not isinstance(raw, list) or not raw:
+        raise ConfigError(f'{where}: channels must be a non-empty list, found {_kind(raw)}')
+    channels = tuple(_channel(item, f'{where}: channels[{i}]') for i, item in enumerate(raw))
+    seen = set()
+    for i, chan in enumerate(channels):
+        if chan.topic in seen:
+            raise ConfigError(f'{where}: channels[{i}].topic: {chan.topic!r} is listed twice')
+        seen.add(chan.topic)
+    return LoopConfig(name=name, model_path=model_path, delta=delta, mati_s=mati_s,
+                      warn_ratio=warn_ratio, channels=channels, reorder_window_s=window)
+
+
+def parse_loops(data: Any, source: str = 'loop config',
+                base: Path | None = None) -> tuple[LoopConfig, ...]:
+    """Validate the loaded YAML content of a loop config file.
+
+    Parameters
+    ----------
+    data : Any
+        The result of ``yaml.safe_load``.
+    source : str, optional
+        Name of the file, for messages.
+    base : Path, optional
+        Directory that relative model paths are resolved against (None: the working
+        directory).
+
+    Returns
+    -------
+    tuple of LoopConfig
+
+    Raises
+    ------
+    ConfigError
+        For any content error (see :func:`load_loops`).
+    """
+    if data is None:
+        raise ConfigError(f'{source}: empty file (expected a mapping with key loops)')
+    data = _mapping(data, source, _TOP_KEYS)
+    if 'loops' not in data:
+        raise ConfigError(f'{source}: loops is missing')
+    loops = data['loops']
+    if not isinstance(loops, list) or not loops:
+        raise ConfigError(f'{source}: loops must be a non-empty list, found {_kind(loops)}')
+    result = tuple(_loop(item, i, source, base) for i, item in enumerate(loops))
+    seen = set()
+    for loop in result:
+        if loop.name in seen:
+            raise ConfigError(f'{source}: loop {loop.name!r}: name is used by two loops')
+        seen.add(loop.name)
+    return result
+
+
+def load_loops(path: str | Path) -> tuple[LoopConfig, ...]:
+    """Load and validate a loop config file (YAML, ``safe_load`` only).
+
+    Parameters
+    ----------
+    path : str or Path
+        The config file; model paths in it are relative to its directory.
+
+    Returns
+    -------
+    tuple of LoopConfig
+        In file order.
+
+    Raises
+    ------
+    ConfigError
+        For a missing or unreadable file, a YAML syntax error (with its line), an unsafe or
+        unknown tag, unknown keys, an invalid topic name or message type, duplicate loop names
+        or topics, a bad ``stamp``, ``warn_ratio`` outside (0, 1], ``mati <= 0``, neither
+        ``model`` nor ``mati``, or a missing model file.
+    """
+    path = Path(path)
+    try:
+        text = path.read_text(encoding='utf-8')
+    except FileNotFoundError:
+        raise ConfigError(f'loop config file not found: {path}') from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(f'cannot read loop config file {path}: {exc}') from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.MarkedYAMLError as exc:
+        mark = exc.problem_mark or exc.context_mark
+        line = f' at line {mark.line + 1}, column {mark.column + 1}' if mark else ''
+        problem = _one_line(exc.problem or exc.context or 'invalid YAML')
+        if isinstance(exc, yaml.constructor.ConstructorError) and 'tag' in problem:
+            # safe_load refuses python/object and other non-standard tags: say so plainly.
+            raise ConfigError(f'{path}: unsafe or unknown YAML tag{line}: {problem}') from None
+        raise ConfigError(f'{path}: YAML syntax error{line}: {problem}') from None
+    except yaml.YAMLError as exc:
+        raise ConfigError(f'{path}: YAML error: {_one_line(str(exc))}') from None
+    return parse_loops(data, str(path), path.absolute().parent)
+
+
+def _one_line(text: str | None) -> str:
+    return ' '.join(str(text).split())
+
+
+def monitor_for(loop_cfg: LoopConfig, mati_ns: int, protocol_name: str | None = None,
+                error_hold_ns: int = NS_PER_S,
+                reset_threshold_ns: int | None = None) -> LoopMonitor:
+    """Build the :class:`~mati_monitor.monitor.LoopMonitor` of a configured loop.
+
+    Parameters
+    ----------
+    loop_cfg : LoopConfig
+        The loop; its topics become the channels, in order.
+    mati_ns : int
+        The MATI to check (certified, or ``loop_cfg.mati_s`` in ns).
+    protocol_name : str, optional
+        The scheduling protocol; for round robin (``'RR'``, ``'round-robin'``, any case) the
+        order of nodes is checked, expected to cycle through the sorted node indices.
+    error_hold_ns : int, optional
+        How long ERROR and WARN stay latched.
+    reset_threshold_ns : int, optional
+        Jump back of the stamps that restarts the sequence (default: max(1 s, 10 MATI)).
+
+    Returns
+    -------
+    LoopMonitor
+
+    Raises
+    ------
+    ConfigError
+        If a setting is out of range.
+    """
+    rr_order = None
+    if protocol_name is not None and \
+            protocol_name.strip().lower().replace('_', '-') in ('rr', 'round-robin'):
+        rr_order = loop_cfg.nodes
+    settings = MonitorSettings(
+        mati_ns=mati_ns, warn_ratio=loop_cfg.warn_ratio, error_hold_ns=error_hold_ns,
+        reorder_window_ns=round(loop_cfg.reorder_window_s * NS_PER_S),
+        reset_threshold_ns=reset_threshold_ns, rr_order=rr_order)
+    channels = [ChannelSpec(chan.topic, chan.node) for chan in loop_cfg.channels]
+    return LoopMonitor(loop_cfg.name, channels, settings)

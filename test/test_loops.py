@@ -1,0 +1,253 @@
+"""Tests of the loop configuration loader and of monitor_for."""
+
+import textwrap
+from pathlib import Path
+
+import pytest
+
+from mati_monitor.errors import ConfigError, MatiError
+from mati_monitor.loops import (
+    ChannelConfig,
+    LoopConfig,
+    is_valid_msg_type,
+    is_valid_topic_name,
+    load_loops,
+    monitor_for,
+)
+from mati_monitor.monitor import NS_PER_S, Level, OrderError
+
+REPO = Path(__file__).resolve().parent.parent
+
+EXAMPLE = """\
+loops:
+  - name: example2
+    model: example2_tod.yaml        # model file, path relative to this config file
+    delta: 0.1
+    mati: null
+    warn_ratio: 0.8
+    channels:
+      - {topic: /plant/x1, type: std_msgs/msg/Header, node: 0, stamp: header}
+      - {topic: /plant/x2, node: 1}
+"""
+
+
+def _write(tmp_path: Path, text: str, name: str = 'loops.yaml') -> Path:
+    path = tmp_path / name
+    path.write_text(textwrap.dedent(text), encoding='utf-8')
+    return path
+
+
+@pytest.fixture
+def cfg_dir(tmp_path):
+    (tmp_path / 'example2_tod.yaml').write_text(
+        (REPO / 'config' / 'example2_tod.yaml').read_text(encoding='utf-8'), encoding='utf-8')
+    return tmp_path
+
+
+def test_example_loads_with_defaults(cfg_dir, tmp_path, monkeypatch):
+    path = _write(cfg_dir, EXAMPLE)
+    monkeypatch.chdir(tmp_path.parent)       # model paths follow the file, not the cwd
+    (loop,) = load_loops(path)
+    assert loop == LoopConfig(
+        name='example2', model_path=cfg_dir / 'example2_tod.yaml', delta=0.1, mati_s=None,
+        warn_ratio=0.8,
+        channels=(ChannelConfig('/plant/x1', 'std_msgs/msg/Header', 0, 'header'),
+                  ChannelConfig('/plant/x2', None, 1, 'header')),
+        reorder_window_s=0.0)
+    assert loop.model_path.is_file()
+    assert loop.nodes == (0, 1)
+
+
+def test_fixed_mati_without_model_and_all_options(tmp_path):
+    path = _write(tmp_path, """\
+        loops:
+          - name: fixed.loop-1
+            mati: 0.25
+            warn_ratio: 1
+            reorder_window: 0.005
+            channels:
+              - {topic: relative/name, node: 2, stamp: receive}
+              - {topic: '~/private', node: 0, type: sensor_msgs/msg/JointState}
+          - name: second
+            mati: 1
+            channels: [{topic: /relative/name, node: 0}]
+        """)
+    first, second = load_loops(str(path))
+    assert first.model_path is None and first.delta is None
+    assert first.mati_s == 0.25 and first.warn_ratio == 1.0
+    assert first.reorder_window_s == 0.005
+    assert first.channels[0] == ChannelConfig('relative/name', None, 2, 'receive')
+    assert first.nodes == (0, 2)
+    assert second.mati_s == 1.0 and second.warn_ratio == 0.8
+
+
+@pytest.mark.parametrize('name', ['/a', 'a', '~', '~/x', '/plant/x1', 'a_b/c9', '/_hidden',
+                                  '/' + 'a' * 200])
+def test_valid_topic_names(name):
+    assert is_valid_topic_name(name)
+
+
+@pytest.mark.parametrize('name', ['', '/', '1abc', '/a//b', '/a/', '/a/1b', 'a b', '~a', '/~/a',
+                                  '/a{b}', '{node}/a', 'a-b', '/a.b', 'ä', '/' + 'a' * 300, 5,
+                                  None])
+def test_invalid_topic_names(name):
+    assert not is_valid_topic_name(name)
+
+
+@pytest.mark.parametrize('name,valid', [
+    ('std_msgs/msg/Header', True), ('sensor_msgs/msg/JointState', True),
+    ('my_pkg2/msg/Foo2', True), ('std_msgs/Header', False), ('std_msgs/srv/Empty', False),
+    ('Std_msgs/msg/Header', False), ('std_msgs/msg/header', False), ('std_msgs/msg/', False),
+    ('/std_msgs/msg/Header', False), ('std_msgs/msg/Header/x', False)])
+def test_msg_types(name, valid):
+    assert is_valid_msg_type(name) is valid
+
+
+def _loop(body: str) -> str:
+    """A config with one loop 'L' whose body (indented by 4) is given."""
+    return 'loops:\n  - name: L\n' + textwrap.indent(textwrap.dedent(body), '    ')
+
+
+CHANNELS = 'channels: [{topic: /a, node: 0}]\n'
+
+BAD = [
+    # (id, text, expected part of the message after "<file>: ")
+    ('empty', '', 'empty file'),
+    ('not-mapping', '- 1\n', 'expected a mapping, found list'),
+    ('top-unknown', 'loops: []\nextra: 1\n', 'unknown key(s) extra'),
+    ('no-loops', '{}\n', 'loops is missing'),
+    ('loops-empty', 'loops: []\n', 'loops must be a non-empty list'),
+    ('loop-unknown', _loop('mati: 0.1\nmatti: 2\n' + CHANNELS),
+     "loop 'L': unknown key(s) matti"),
+    ('no-name', 'loops:\n  - {mati: 0.1, channels: [{topic: /a, node: 0}]}\n',
+     'loops[0]: name is missing'),
+    ('bad-name', 'loops:\n  - {name: a b, mati: 0.1, channels: [{topic: /a, node: 0}]}\n',
+     "loop 'a b': name must be"),
+    ('dup-loop', _loop('mati: 0.1\n' + CHANNELS) + '  - name: L\n    mati: 0.2\n    '
+     + CHANNELS, "loop 'L': name is used by two loops"),
+    ('neither', _loop(CHANNELS), "loop 'L': neither model nor mati"),
+    ('mati-zero', _loop('mati: 0\n' + CHANNELS), "loop 'L': mati must be > 0"),
+    ('mati-negative', _loop('mati: -0.1\n' + CHANNELS), "loop 'L': mati must be > 0"),
+    ('mati-string', _loop("mati: '0.1'\n" + CHANNELS), "loop 'L': mati must be a number"),
+    ('mati-inf', _loop('mati: .inf\n' + CHANNELS), "loop 'L': mati must be a number"),
+    ('model-missing', _loop('model: nowhere.yaml\n' + CHANNELS),
+     "loop 'L': model file not found: "),
+    ('delta-no-model', _loop('mati: 0.1\ndelta: 0.1\n' + CHANNELS),
+     "loop 'L': delta selects a certificate of the model, but no model"),
+    ('warn-zero', _loop('mati: 0.1\nwarn_ratio: 0\n' + CHANNELS),
+     "loop 'L': warn_ratio must be in (0, 1]"),
+    ('warn-big', _loop('mati: 0.1\nwarn_ratio: 1.5\n' + CHANNELS),
+     "loop 'L': warn_ratio must be in (0, 1]"),
+    ('warn-bool', _loop('mati: 0.1\nwarn_ratio: true\n' + CHANNELS),
+     "loop 'L': warn_ratio must be a number"),
+    ('window-negative', _loop('mati: 0.1\nreorder_window: -1\n' + CHANNELS),
+     "loop 'L': reorder_window must be >= 0"),
+    ('no-channels', _loop('mati: 0.1\n'), "loop 'L': channels is missing"),
+    ('channels-empty', _loop('mati: 0.1\nchannels: []\n'),
+     "loop 'L': channels must be a non-empty list"),
+    ('channel-unknown', _loop('mati: 0.1\nchannels: [{topic: /a, node: 0, qos: x}]\n'),
+     "loop 'L': channels[0]: unknown key(s) qos"),
+    ('channel-not-map', _loop('mati: 0.1\nchannels: [/a]\n'),
+     "loop 'L': channels[0]: expected a mapping, found str"),
+    ('no-topic', _loop('mati: 0.1\nchannels: [{node: 0}]\n'),
+     "loop 'L': channels[0]: topic is missing"),
+    ('bad-topic', _loop('mati: 0.1\nchannels: [{topic: /a, node: 0}, {topic: /x//y, node: 1}]\n'),
+     "loop 'L': channels[1].topic: '/x//y' is not a valid ROS topic name"),
+    ('topic-number', _loop('mati: 0.1\nchannels: [{topic: 5, node: 0}]\n'),
+     "loop 'L': channels[0].topic: 5 is not a valid ROS topic name"),
+    ('bad-type', _loop('mati: 0.1\nchannels: [{topic: /a, node: 0, type: std_msgs/Header}]\n'),
+     "loop 'L': channels[0].type: 'std_msgs/Header' is not of the form pkg/msg/Type"),
+    ('no-node', _loop('mati: 0.1\nchannels: [{topic: /a}]\n'),
+     "loop 'L': channels[0]: node is missing"),
+    ('node-negative', _loop('mati: 0.1\nchannels: [{topic: /a, node: -1}]\n'),
+     "loop 'L': channels[0].node must be an integer >= 0"),
+    ('node-bool', _loop('mati: 0.1\nchannels: [{topic: /a, node: true}]\n'),
+     "loop 'L': channels[0].node must be an integer >= 0"),
+    ('bad-stamp', _loop('mati: 0.1\nchannels: [{topic: /a, node: 0, stamp: source}]\n'),
+     "loop 'L': channels[0].stamp must be header or receive, found 'source'"),
+    ('dup-topic', _loop('mati: 0.1\nchannels: [{topic: /a, node: 0}, {topic: /a, node: 1}]\n'),
+     "loop 'L': channels[1].topic: '/a' is listed twice"),
+]
+
+
+@pytest.mark.parametrize('text,expected', [b[1:] for b in BAD], ids=[b[0] for b in BAD])
+def test_config_errors_are_one_line_and_name_file_loop_field(tmp_path, text, expected):
+    path = _write(tmp_path, text)
+    with pytest.raises(ConfigError) as info:
+        load_loops(path)
+    message = str(info.value)
+    assert '\n' not in message
+    assert message.startswith(f'{path}: ')
+    assert expected in message, message
+    assert isinstance(info.value, (MatiError, ValueError))
+
+
+def test_missing_file(tmp_path):
+    with pytest.raises(ConfigError, match=r'^loop config file not found: .*nope\.yaml$'):
+        load_loops(tmp_path / 'nope.yaml')
+
+
+def test_directory_instead_of_file(tmp_path):
+    with pytest.raises(ConfigError, match='cannot read loop config file'):
+        load_loops(tmp_path)
+
+
+def test_yaml_syntax_error_gives_its_line(tmp_path):
+    path = _write(tmp_path, 'loops:\n  - name: L\n    mati: [0.1\n    channels: x\n')
+    with pytest.raises(ConfigError) as info:
+        load_loops(path)
+    message = str(info.value)
+    assert message.startswith(f'{path}: YAML syntax error at line ')
+    assert '\n' not in message
+    assert 'line 4' in message
+
+
+def test_unsafe_tag_is_refused(tmp_path):
+    marker = tmp_path / 'pwned'
+    path = _write(tmp_path, f'loops: !!python/object/apply:os.system ["touch {marker}"]\n')
+    with pytest.raises(ConfigError, match=r'unsafe or unknown YAML tag at line 1.*python/object'):
+        load_loops(path)
+    assert not marker.exists()
+
+
+def test_monitor_for_round_robin_checks_sorted_nodes(tmp_path):
+    path = _write(tmp_path, """\
+        loops:
+          - name: rr
+            mati: 0.1
+            warn_ratio: 0.5
+            reorder_window: 0.002
+            channels:
+              - {topic: /n2, node: 2}
+              - {topic: /n0, node: 0}
+              - {topic: /n1, node: 1}
+        """)
+    (loop,) = load_loops(path)
+    mon = monitor_for(loop, 100_000_000, 'round_robin', error_hold_ns=5)
+    assert mon.settings.rr_order == (0, 1, 2)
+    assert mon.settings.warn_ratio == 0.5 and mon.settings.error_hold_ns == 5
+    assert mon.settings.reorder_window_ns == 2_000_000
+    assert [c.name for c in mon.channels] == ['/n2', '/n0', '/n1']
+    assert [c.node for c in mon.channels] == [2, 0, 1]
+    events = []
+    # node order 0 1 2 0 2: the last one is out of turn (1 was due)
+    for i, index in enumerate([1, 2, 0, 1, 0]):
+        stamp = NS_PER_S + i * 10_000_000
+        events += mon.observe(stamp, index, stamp)
+    events += mon.flush()
+    errors = [e for e in events if isinstance(e, OrderError)]
+    assert [(e.node, e.expected_node, e.channel) for e in errors] == [(2, 1, '/n2')]
+    assert mon.status(NS_PER_S).level is Level.OK
+
+
+def test_monitor_for_other_protocols_skip_the_order_check(tmp_path):
+    path = _write(tmp_path, 'loops:\n  - {name: t, mati: 0.1, channels: '
+                            '[{topic: /a, node: 0}, {topic: /b, node: 1}]}\n')
+    (loop,) = load_loops(path)
+    for protocol in (None, 'TOD', 'sampled-data'):
+        mon = monitor_for(loop, 100_000_000, protocol)
+        assert mon.settings.rr_order is None
+        assert mon.settings.error_hold_ns == NS_PER_S
+    assert monitor_for(loop, 100_000_000, ' RR ').settings.rr_order == (0, 1)
+    with pytest.raises(ConfigError, match='mati_ns'):
+        monitor_for(loop, 0)
