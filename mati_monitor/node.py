@@ -76,7 +76,10 @@ def message_class(msg_type: str):
 
 
 def has_header(cls) -> bool:
-    """Whether a message class has ``std_msgs/Header header`` as its first field."""
+    """Whether a message starts with a header stamp: ``std_msgs/Header`` itself, or a type
+    whose first field is ``std_msgs/Header header``."""
+    if cls.__name__ == 'Header' and cls.__module__.split('.')[0] == 'std_msgs':
+        return True
     fields = list(cls.get_fields_and_field_types().items())
     return bool(fields) and fields[0] == ('header', 'std_msgs/Header')
 
@@ -288,7 +291,7 @@ class MatiMonitorNode(Node):
             if isinstance(event, Violation):
                 self._log_violation(loop, event, now)
                 if loop.recorder is not None:
-                    loop.recorder.trigger(_violation_info(event), now_ns=time.time_ns())
+                    loop.recorder.trigger(event.as_dict(), now_ns=time.time_ns())
             elif isinstance(event, LevelChange):
                 publish = True
             elif isinstance(event, GapClosed):
@@ -369,13 +372,6 @@ class MatiMonitorNode(Node):
             if loop.recorder is not None:
                 for path in loop.recorder.close():
                     self.get_logger().info(f'evidence written: {path}')
-
-
-def _violation_info(event: Violation) -> dict:
-    return {'loop': event.loop, 'kind': event.kind, 'interval_s': event.interval_ns / NS_PER_S,
-            'mati_s': event.mati_ns / NS_PER_S, 'stamp_ns': event.stamp_ns,
-            'prev_stamp_ns': event.prev_stamp_ns, 'channel': event.channel or '',
-            'prev_channel': event.prev_channel or ''}
 
 
 def _one_line(exc: Exception) -> str:

@@ -1,0 +1,174 @@
+"""The mati_monitor node in its own process, driven by real rclpy publishers on loopback."""
+
+import shutil
+import signal
+import time
+
+import pytest
+
+from ros_harness import Probe, loop_status, next_domain_id, start_node, stop_node, values
+
+pytestmark = pytest.mark.ros
+
+MATI = 0.2
+TOPICS = {'/t/x1': 'std_msgs/msg/Header', '/t/x2': 'geometry_msgs/msg/PointStamped'}
+LEVEL = {b'\x00': 'OK', b'\x01': 'WARN', b'\x02': 'ERROR', b'\x03': 'STALE'}
+
+
+def _config(tmp_path, mati=MATI, with_types=True, extra=''):
+    chan = [f'{{topic: /t/x1, node: 0{", type: std_msgs/msg/Header" if with_types else ""}}}',
+            f'{{topic: /t/x2, node: 1{", type: geometry_msgs/msg/PointStamped" if with_types else ""}}}']
+    path = tmp_path / 'loops.yaml'
+    path.write_text(f'loops:\n  - name: lp\n    mati: {mati}\n    warn_ratio: 0.8\n{extra}'
+                    f'    channels:\n      - {chan[0]}\n      - {chan[1]}\n')
+    return path
+
+
+@pytest.fixture
+def running(tmp_path):
+    """Start node + probe; yield them; stop both (the node must exit 0 on SIGINT)."""
+    started = []
+
+    def start(config=None, status_reliable=True, **params):
+        domain = next_domain_id()
+        config = config or _config(tmp_path)
+        params.setdefault('record', 'off')
+        params.setdefault('status_period', 0.25)
+        proc = start_node(config, domain, tmp_path / 'cache', **params)
+        probe = Probe(domain, TOPICS, status_reliable=status_reliable)
+        started.append((proc, probe))
+        probe.wait_subscribed()
+        return proc, probe
+
+    yield start
+    for proc, probe in started:
+        probe.close()
+        out = stop_node(proc)
+        assert proc.returncode == 0, out
+
+
+def _level(msg):
+    status = loop_status(msg, 'lp')
+    return None if status is None else LEVEL[status.level]
+
+
+def _stream(probe, count, period, topics=('/t/x1', '/t/x2')):
+    stamp = None
+    for i in range(count):
+        stamp = probe.publish(topics[i % len(topics)])
+        time.sleep(period)
+    return stamp
+
+
+def test_regular_stream_is_ok(running):
+    _, probe = running()
+    _stream(probe, 20, 0.05)
+    _, msg = probe.wait_status(lambda m: _level(m) == 'OK'
+                               and int(values(loop_status(m, 'lp'))['transmissions']) >= 15)
+    status = loop_status(msg, 'lp')
+    kv = values(status)
+    for key in ('mati_s', 'last_interval_s', 'max_interval_s', 'p99_interval_s',
+                'transmissions', 'violations', 'warnings', 'since_last_s', 'worst_ratio',
+                'delta', 'method', 'verified'):
+        assert key in kv, key
+    assert float(kv['mati_s']) == MATI
+    assert kv['violations'] == '0' and kv['method'] == 'fixed'
+    assert 0.03 < float(kv['max_interval_s']) < 0.8 * MATI
+    assert status.hardware_id == 'lp'
+
+
+def test_warn_band_gives_warn(running):
+    _, probe = running()
+    _stream(probe, 6, 0.03)
+    probe.publish('/t/x1')
+    time.sleep(0.85 * MATI)  # inside [0.8, 1) MATI
+    probe.publish('/t/x2')
+    _, msg = probe.wait_status(lambda m: _level(m) == 'WARN')
+    kv = values(loop_status(msg, 'lp'))
+    assert int(kv['warnings']) >= 1 and kv['violations'] == '0'
+
+
+def test_silence_gives_error_at_the_deadline(running):
+    _, probe = running()
+    _stream(probe, 6, 0.03)
+    last = probe.publish('/t/x1')
+    arrival, msg = probe.wait_status(lambda m: _level(m) == 'ERROR', timeout=5)
+    latency = arrival - (last / 1e9 + MATI)
+    # Found by the node's watchdog, not by a next message (none is sent).
+    assert 0.0 <= latency < 0.1, latency
+    kv = values(loop_status(msg, 'lp'))
+    assert kv['violations'] == '1'
+    assert 'silence' in loop_status(msg, 'lp').message.lower()
+
+
+def test_diagnostics_carries_the_status_best_effort_subscriber(running):
+    _, probe = running(status_reliable=False)
+    _stream(probe, 5, 0.03)
+    _, msg = probe.wait_status(lambda m: loop_status(m, 'lp') is not None,
+                               source='diagnostics')
+    assert loop_status(msg, 'lp').name == 'mati_monitor: lp'
+    probe.wait_status(lambda m: loop_status(m, 'lp') is not None)
+
+
+def test_type_discovery(running, tmp_path):
+    _, probe = running(config=_config(tmp_path, with_types=False))
+    _stream(probe, 10, 0.03)
+    _, msg = probe.wait_status(
+        lambda m: _level(m) in ('OK', 'WARN')
+        and int(values(loop_status(m, 'lp'))['/t/x2/messages']) > 0)
+    assert 'waiting for the type' not in loop_status(msg, 'lp').message
+
+
+def test_certified_mati_from_model(running, tmp_path, config_dir):
+    shutil.copy(config_dir / 'example2_tod.yaml', tmp_path / 'example2_tod.yaml')
+    path = tmp_path / 'cert_loops.yaml'
+    path.write_text('loops:\n  - name: lp\n    model: example2_tod.yaml\n    delta: 0.1\n'
+                    '    channels:\n      - {topic: /t/x1, node: 0, type: std_msgs/msg/Header}\n'
+                    '      - {topic: /t/x2, node: 1, type: geometry_msgs/msg/PointStamped}\n')
+    _, probe = running(config=path)
+    _stream(probe, 4, 0.03)
+    _, msg = probe.wait_status(lambda m: loop_status(m, 'lp') is not None)
+    kv = values(loop_status(msg, 'lp'))
+    assert float(kv['mati_s']) == pytest.approx(0.2817, rel=5e-3)
+    assert kv['verified'] == 'exact' and kv['protocol'] == 'TOD'
+    assert kv['method'].startswith('hertneck2021 k=')
+
+
+def test_sigterm_exits_cleanly(tmp_path):
+    domain = next_domain_id()
+    proc = start_node(_config(tmp_path), domain, tmp_path / 'cache', record='off')
+    probe = Probe(domain, TOPICS)
+    try:
+        probe.wait_subscribed()
+    finally:
+        probe.close()
+    out = stop_node(proc, sig=signal.SIGTERM)
+    assert proc.returncode == 0, out
+    assert 'Traceback' not in out
+
+
+@pytest.mark.parametrize('content, match', [
+    ('loops:\n  - name: lp\n    model: missing.yaml\n    channels:\n      - {topic: /a, node: 0}\n',
+     'missing.yaml'),
+    ('loops:\n  - name: lp\n    mati: 0.1\n    channels:\n'
+     '      - {topic: /a, node: 0, type: nosuch_msgs/msg/Thing}\n', 'unknown message type'),
+    ('loops:\n  - name: lp\n    mati: 0.1\n    channels:\n'
+     '      - {topic: /a, node: 0, type: std_msgs/msg/Float64, stamp: header}\n',
+     'without a header'),
+    ('loops: [\n', 'YAML'),
+])
+def test_bad_config_exits_nonzero(tmp_path, content, match):
+    path = tmp_path / 'bad.yaml'
+    path.write_text(content)
+    proc = start_node(path, next_domain_id(), tmp_path / 'cache', record='off')
+    out, _ = proc.communicate(timeout=30)
+    assert proc.returncode == 2, out
+    assert match in out and 'Traceback' not in out
+    error_lines = [line for line in out.splitlines() if 'error' in line.lower()]
+    assert len(error_lines) == 1, out
+
+
+def test_missing_config_file(tmp_path):
+    proc = start_node(tmp_path / 'nope.yaml', next_domain_id(), tmp_path / 'cache')
+    out, _ = proc.communicate(timeout=30)
+    assert proc.returncode == 2 and 'Traceback' not in out and 'nope.yaml' in out
