@@ -16,8 +16,10 @@ LEVEL = {b'\x00': 'OK', b'\x01': 'WARN', b'\x02': 'ERROR', b'\x03': 'STALE'}
 
 
 def _config(tmp_path, mati=MATI, with_types=True, extra=''):
-    chan = [f'{{topic: /t/x1, node: 0{", type: std_msgs/msg/Header" if with_types else ""}}}',
-            f'{{topic: /t/x2, node: 1{", type: geometry_msgs/msg/PointStamped" if with_types else ""}}}']
+    types = [', type: std_msgs/msg/Header', ', type: geometry_msgs/msg/PointStamped']
+    if not with_types:
+        types = ['', '']
+    chan = [f'{{topic: /t/x1, node: 0{types[0]}}}', f'{{topic: /t/x2, node: 1{types[1]}}}']
     path = tmp_path / 'loops.yaml'
     path.write_text(f'loops:\n  - name: lp\n    mati: {mati}\n    warn_ratio: 0.8\n{extra}'
                     f'    channels:\n      - {chan[0]}\n      - {chan[1]}\n')
@@ -148,7 +150,8 @@ def test_sigterm_exits_cleanly(tmp_path):
 
 
 @pytest.mark.parametrize('content, match', [
-    ('loops:\n  - name: lp\n    model: missing.yaml\n    channels:\n      - {topic: /a, node: 0}\n',
+    ('loops:\n  - name: lp\n    model: missing.yaml\n    channels:\n'
+     '      - {topic: /a, node: 0}\n',
      'missing.yaml'),
     ('loops:\n  - name: lp\n    mati: 0.1\n    channels:\n'
      '      - {topic: /a, node: 0, type: nosuch_msgs/msg/Thing}\n', 'unknown message type'),
