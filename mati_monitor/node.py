@@ -262,7 +262,6 @@ class MatiMonitorNode(Node):
             if recorder_add is not None:
                 recorder_add(topic, msg_type, data, recv, info['source_timestamp'])
             events = observe(stamp, index, recv)
-            loop.timer.reset()
             if events:
                 self._handle(loop, events)
 
@@ -272,6 +271,9 @@ class MatiMonitorNode(Node):
         return self.get_clock().now().nanoseconds if loop.clock_is_ros else time.time_ns()
 
     def _on_watchdog(self, loop: _Loop) -> None:
+        # The timer is never re-armed from the message callbacks (that would cost an rcl
+        # call per message). New messages only move the deadline later, so a timer armed for
+        # the previous deadline fires early, never late: it then re-arms for the current one.
         now = self._now_ns(loop)
         events = loop.monitor.check_deadline(now, time.time_ns())
         if events:
@@ -289,6 +291,7 @@ class MatiMonitorNode(Node):
         now = self._now_ns(loop)
         for event in events:
             if isinstance(event, Violation):
+                publish = True  # at once, even when the level was already ERROR
                 self._log_violation(loop, event, now)
                 if loop.recorder is not None:
                     loop.recorder.trigger(event.as_dict(), now_ns=time.time_ns())

@@ -116,15 +116,17 @@ class Probe:
             time.sleep(0.05)
         raise TimeoutError('the node did not subscribe to ' + ', '.join(self.publishers))
 
-    def wait_status(self, predicate, timeout: float = 10.0, source: str = 'statuses'):
-        """Wait for a status message (of ``source``) satisfying ``predicate``."""
+    def wait_status(self, predicate, timeout: float = 10.0, source: str = 'statuses',
+                    after: float = 0.0):
+        """Wait for a status message (of ``source``, arrived after ``after``) satisfying
+        ``predicate``; return ``(arrival time, message)``."""
         deadline = time.time() + timeout
         seen = 0
         while time.time() < deadline:
             with self._lock:
                 items = list(getattr(self, source))
             for arrival, msg in items[seen:]:
-                if predicate(msg):
+                if arrival > after and predicate(msg):
                     return arrival, msg
             seen = len(items)
             time.sleep(0.005)
