@@ -85,9 +85,13 @@ def test_warn_band_gives_warn(running):
     probe.publish('/t/x1')
     time.sleep(0.85 * MATI)  # inside [0.8, 1) MATI
     probe.publish('/t/x2')
-    _, msg = probe.wait_status(lambda m: _level(m) == 'WARN')
+    # A silence in the warn band is WARN already; the interval itself counts when x2 arrives.
+    _, msg = probe.wait_status(lambda m: loop_status(m, 'lp') is not None
+                               and int(values(loop_status(m, 'lp'))['warnings']) >= 1)
     kv = values(loop_status(msg, 'lp'))
-    assert int(kv['warnings']) >= 1 and kv['violations'] == '0'
+    assert _level(msg) == 'WARN'
+    assert kv['warnings'] == '1' and kv['violations'] == '0'
+    assert 0.8 * MATI <= float(kv['max_interval_s']) < MATI
 
 
 def test_silence_gives_error_at_the_deadline(running):
