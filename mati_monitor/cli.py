@@ -185,13 +185,30 @@ def build_parser() -> argparse.ArgumentParser:
                              'al. 2007, k = 0) and improved (Corollary 1, best k).')
     add_certify_arguments(certify)
     certify.set_defaults(run=run_certify)
-    for extra in _EXTRA_COMMANDS:
-        extra(sub)
+    for name, module, summary in _SUBCOMMANDS:
+        _add_module_command(sub, name, module, summary)
     return parser
 
 
-# Subcommands defined in their own modules register here (kept lazy: no heavy imports).
-_EXTRA_COMMANDS: list = []
+# Subcommands that live in their own module: each has add_arguments(parser) and
+# run(args) -> int. Their modules are imported only to build their parser.
+_SUBCOMMANDS = (
+    ('replay', 'mati_monitor.replay', 'check recorded bags against the certified MATI'),
+    ('recover', 'mati_monitor.recover', 'repair an MCAP file left without a footer'),
+    ('demo', 'mati_monitor.demo', 'run a networked loop over ROS 2 with the monitor'),
+)
+
+
+def _add_module_command(sub, name: str, module_name: str, summary: str) -> None:
+    import importlib
+    import importlib.util
+
+    if importlib.util.find_spec(module_name) is None:
+        return  # under construction: not shipped yet
+    module = importlib.import_module(module_name)
+    parser = sub.add_parser(name, help=summary, description=module.__doc__.split('\n\n')[0])
+    module.add_arguments(parser)
+    parser.set_defaults(run=module.run)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
