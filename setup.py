@@ -20,6 +20,7 @@ setup(
     install_requires=[
         'setuptools',
         'numpy>=1.26',
+        'scipy>=1.10',
         'cvxpy>=1.5',
         'clarabel>=0.9',
         'PyYAML>=6',

@@ -97,9 +97,12 @@ def _format_table(cert) -> str:
                                                               dict) else None
             if V:
                 lines.append(f'V(x) for delta={r.delta:g}: {V}')
-    lines.append('MATI values are in seconds; a transmission interval up to tau keeps the loop '
-                 'UGES' + (' (strictly below tau: sampled data)'
-                           if cert.protocol['lambda'] == 0 else '') + '.')
+    # Corollary 1 gives UGES for linear loops; Theorem 1 with a polynomial V of degree > 2
+    # gives UGAS only (V is not bounded by a quadratic).
+    stability = 'UGES' if cert.kind == 'linear' else 'UGAS'
+    bound = 'strictly below tau (sampled data)' if cert.protocol['lambda'] == 0 else 'up to tau'
+    lines.append(f'MATI values are in seconds; transmission intervals {bound} keep the loop '
+                 f'{stability}.')
     return '\n'.join(lines)
 
 
