@@ -23,10 +23,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
-import yaml
-
 from mati_monitor.errors import ConfigError
 from mati_monitor.monitor import NS_PER_S, ChannelSpec, LoopMonitor, MonitorSettings
+from mati_monitor.yamlfile import read_yaml
 
 __all__ = ['ChannelConfig', 'LoopConfig', 'load_loops', 'parse_loops', 'monitor_for',
            'STAMP_SOURCES', 'is_valid_topic_name', 'is_valid_msg_type']
@@ -285,24 +284,7 @@ def load_loops(path: str | Path) -> tuple[LoopConfig, ...]:
         ``model`` nor ``mati``, or a missing model file.
     """
     path = Path(path)
-    try:
-        text = path.read_text(encoding='utf-8')
-    except FileNotFoundError:
-        raise ConfigError(f'loop config file not found: {path}') from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ConfigError(f'cannot read loop config file {path}: {exc}') from None
-    try:
-        data = yaml.safe_load(text)
-    except yaml.MarkedYAMLError as exc:
-        mark = exc.problem_mark or exc.context_mark
-        line = f' at line {mark.line + 1}, column {mark.column + 1}' if mark else ''
-        problem = _one_line(exc.problem or exc.context or 'invalid YAML')
-        if isinstance(exc, yaml.constructor.ConstructorError) and 'tag' in problem:
-            # safe_load refuses python/object and other non-standard tags: say so plainly.
-            raise ConfigError(f'{path}: unsafe or unknown YAML tag{line}: {problem}') from None
-        raise ConfigError(f'{path}: YAML syntax error{line}: {problem}') from None
-    except yaml.YAMLError as exc:
-        raise ConfigError(f'{path}: YAML error: {_one_line(str(exc))}') from None
+    data = read_yaml(path, 'loop config file', ConfigError)
     return parse_loops(data, str(path), path.absolute().parent)
 
 

@@ -42,10 +42,10 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
 from mati_monitor.errors import ModelError
 from mati_monitor.protocol import Protocol, make_protocol
+from mati_monitor.yamlfile import read_yaml
 
 __all__ = ['LinearNCS', 'Model', 'load_model', 'parse_model', 'ncs_from_plant_controller',
            'NETWORKED_CHOICES']
@@ -446,19 +446,5 @@ def load_model(path: str | Path) -> Model:
         tag, or any content error of :func:`parse_model`.
     """
     path = Path(path)
-    try:
-        text = path.read_text(encoding='utf-8')
-    except FileNotFoundError:
-        raise ModelError(f'model file not found: {path}') from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ModelError(f'cannot read model file {path}: {exc}') from None
-    try:
-        data = yaml.safe_load(text)
-    except yaml.MarkedYAMLError as exc:
-        mark = exc.problem_mark or exc.context_mark
-        line = f' at line {mark.line + 1}, column {mark.column + 1}' if mark else ''
-        problem = exc.problem or exc.context or 'invalid YAML'
-        raise ModelError(f'{path}: YAML error{line}: {problem}') from None
-    except yaml.YAMLError as exc:
-        raise ModelError(f'{path}: YAML error: {exc}') from None
+    data = read_yaml(path, 'model file', ModelError)
     return parse_model(data, str(path), path.stem)

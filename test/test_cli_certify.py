@@ -68,9 +68,9 @@ def test_grid_search_option(config_dir, capsys):
 
 
 BAD_FILES = {
-    'syntax': ('plant:\n  A: [[1, 2]\n', r'YAML error at line 3'),
+    'syntax': ('plant:\n  A: [[1, 2]\n', r'YAML syntax error at line 3'),
     'unsafe': ("plant: !!python/object/apply:os.system ['touch {tmp}/mati_hacked']\n",
-               'YAML error'),
+               'unsafe or unknown YAML tag'),
     'ragged': ('plant: {A: [[-1, 0], [1]], B: [[1], [0]]}\ncontroller: {D: [[-1, 0]]}\n'
                'network: {nodes: 1, protocol: TOD}\ncertify: {delta: 0.1}\n', 'ragged'),
     'nan': ('plant: {A: [[.nan]], B: [[1]]}\ncontroller: {D: [[-1]]}\n'

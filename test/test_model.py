@@ -132,9 +132,9 @@ def test_file_errors(tmp_path):
         load_model(tmp_path / 'nope.yaml')
     bad = tmp_path / 'syntax.yaml'
     bad.write_text('plant:\n  A: [[1, 2]\n')
-    with pytest.raises(ModelError, match=r'YAML error at line \d+'):
+    with pytest.raises(ModelError, match=r'YAML syntax error at line \d+'):
         load_model(bad)
     unsafe = tmp_path / 'unsafe.yaml'
     unsafe.write_text("plant: !!python/object/apply:os.system ['echo hacked']\n")
-    with pytest.raises(ModelError, match='YAML error'):
+    with pytest.raises(ModelError, match='unsafe or unknown YAML tag'):
         load_model(unsafe)
