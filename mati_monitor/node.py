@@ -35,7 +35,7 @@ from mati_monitor.loops import load_loops, monitor_for
 from mati_monitor.monitor import NS_PER_S, GapClosed, LevelChange, OrderError, TimeReset, Violation
 from mati_monitor.plan import plan_loop
 
-__all__ = ['MatiMonitorNode', 'main', 'message_class']
+__all__ = ['MatiMonitorNode', 'main', 'message_class', 'offered_qos_yaml']
 
 #: Subscriptions: best effort connects to reliable and best-effort publishers alike.
 SUBSCRIPTION_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
@@ -84,6 +84,31 @@ def has_header(cls) -> bool:
     return bool(fields) and fields[0] == ('header', 'std_msgs/Header')
 
 
+def offered_qos_yaml(profiles) -> str:
+    """The ``offered_qos_profiles`` channel metadata rosbag2 (Jazzy) writes for a topic.
+
+    One YAML list entry per publisher, from the QoS profiles of
+    ``get_publishers_info_by_topic``; history and depth are not part of DDS discovery, so
+    they read ``unknown`` and 0, as in bags recorded by ``ros2 bag record``.
+    """
+    def duration(value) -> str:
+        sec, nsec = divmod(value.nanoseconds, NS_PER_S)
+        return f'\n    sec: {sec}\n    nsec: {nsec}'
+
+    entries = []
+    for qos in profiles:
+        entries.append(
+            f'- history: {qos.history.name.lower()}\n  depth: {int(qos.depth)}\n'
+            f'  reliability: {qos.reliability.name.lower()}\n'
+            f'  durability: {qos.durability.name.lower()}\n'
+            f'  deadline:{duration(qos.deadline)}\n  lifespan:{duration(qos.lifespan)}\n'
+            f'  liveliness: {qos.liveliness.name.lower()}\n'
+            f'  liveliness_lease_duration:{duration(qos.liveliness_lease_duration)}\n'
+            f'  avoid_ros_namespace_conventions: '
+            f'{str(bool(qos.avoid_ros_namespace_conventions)).lower()}')
+    return '\n'.join(entries)
+
+
 class _Loop:
     """Runtime state of one monitored loop inside the node."""
 
@@ -93,6 +118,7 @@ class _Loop:
         self.clock_is_ros = clock_is_ros
         self.timer = None
         self.recorder = None
+        self.recording_error_logged = False
         self.malformed = 0
         self.pending: dict[int, str] = {}     # channel index -> topic still to subscribe
         self.last_log_ns = -_LOG_THROTTLE_NS
@@ -200,11 +226,24 @@ class MatiMonitorNode(Node):
                 pre_trigger_ns=round(self.get_parameter('pre_trigger_s').value * NS_PER_S),
                 post_trigger_ns=round(self.get_parameter('post_trigger_s').value * NS_PER_S),
                 max_log_bytes=int(self.get_parameter('max_log_bytes').value),
-                status_topic=self._status_topic)
-            if loop.recorder.error:
-                self.get_logger().error(f'loop {loop.plan.config.name}: recording disabled: '
-                                        f'{loop.recorder.error}')
+                status_topic=self._status_topic, qos_for=self._offered_qos)
+            self._check_recorder(loop)
         self._poll_timer = self.create_timer(0.2, self._poll_recorders)
+
+    def _offered_qos(self, topic: str) -> str | None:
+        # Asked once per channel and file, when the recorder registers the channel: the
+        # publishers of that moment, as rosbag2 records them.
+        infos = self.get_publishers_info_by_topic(topic)
+        return offered_qos_yaml([info.qos_profile for info in infos]) if infos else None
+
+    def _check_recorder(self, loop: _Loop) -> None:
+        """Log once when a loop's recording stopped (at start or later: a full disk, a log
+        directory gone); /mati_status carries the reason from then on."""
+        recorder = loop.recorder
+        if recorder is not None and recorder.error and not loop.recording_error_logged:
+            loop.recording_error_logged = True
+            self.get_logger().error(f'loop {loop.plan.config.name}: recording disabled: '
+                                    f'{recorder.error}')
 
     def _subscribe(self, loop: _Loop, index: int, msg_type: str) -> None:
         chan = loop.plan.config.channels[index]
@@ -295,6 +334,7 @@ class MatiMonitorNode(Node):
                 self._log_violation(loop, event, now)
                 if loop.recorder is not None:
                     loop.recorder.trigger(event.as_dict(), now_ns=time.time_ns())
+                    self._check_recorder(loop)
             elif isinstance(event, LevelChange):
                 publish = True
             elif isinstance(event, GapClosed):
@@ -337,6 +377,7 @@ class MatiMonitorNode(Node):
         for loop in self._loops:
             if loop.recorder is not None:
                 loop.recorder.poll(now)
+                self._check_recorder(loop)
 
     def _publish_status(self) -> None:
         stamp = self.get_clock().now().to_msg()
@@ -375,6 +416,7 @@ class MatiMonitorNode(Node):
             if loop.recorder is not None:
                 for path in loop.recorder.close():
                     self.get_logger().info(f'evidence written: {path}')
+                self._check_recorder(loop)
 
 
 def _one_line(exc: Exception) -> str:
