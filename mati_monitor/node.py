@@ -21,6 +21,7 @@ from pathlib import Path
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rclpy.clock import Clock, ClockType
 from rclpy.exceptions import NameValidationException, ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
@@ -131,6 +132,7 @@ class MatiMonitorNode(Node):
     def __init__(self, **kwargs) -> None:
         super().__init__('mati_monitor', **kwargs)
         self._declare_parameters()
+        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._loops: list[_Loop] = []
         self._mati_subscriptions = []
         self._closed = False
@@ -163,9 +165,13 @@ class MatiMonitorNode(Node):
                                            lambda lp=loop: self._on_watchdog(lp))
         if any(loop.pending for loop in self._loops):
             self._discover()
-            self._discovery_timer = self.create_timer(_DISCOVERY_PERIOD_S, self._discover)
+            self._discovery_timer = self.create_timer(_DISCOVERY_PERIOD_S, self._discover,
+                                                      clock=self._steady)
         period = self.get_parameter('status_period').value
-        self._status_timer = self.create_timer(period, self._on_status_timer)
+        # Status, discovery and recorder timers run on the steady clock: with use_sim_time a
+        # paused bag must not freeze the dashboards. Only the watchdog follows ROS time.
+        self._status_timer = self.create_timer(period, self._on_status_timer,
+                                               clock=self._steady)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self._publish_status()
 
@@ -228,7 +234,7 @@ class MatiMonitorNode(Node):
                 max_log_bytes=int(self.get_parameter('max_log_bytes').value),
                 status_topic=self._status_topic, qos_for=self._offered_qos)
             self._check_recorder(loop)
-        self._poll_timer = self.create_timer(0.2, self._poll_recorders)
+        self._poll_timer = self.create_timer(0.2, self._poll_recorders, clock=self._steady)
 
     def _offered_qos(self, topic: str) -> str | None:
         # Asked once per channel and file, when the recorder registers the channel: the

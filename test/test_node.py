@@ -179,3 +179,38 @@ def test_missing_config_file(tmp_path):
     proc = start_node(tmp_path / 'nope.yaml', next_domain_id(), tmp_path / 'cache')
     out, _ = proc.communicate(timeout=30)
     assert proc.returncode == 2 and 'Traceback' not in out and 'nope.yaml' in out
+
+
+def test_use_sim_time_measures_silence_on_the_clock_topic(running):
+    from rosgraph_msgs.msg import Clock
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    _, probe = running(use_sim_time='true')
+    clock_pub = probe.node.create_publisher(
+        Clock, '/clock', QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
+
+    def set_clock(ns):
+        msg = Clock()
+        msg.clock.sec, msg.clock.nanosec = divmod(ns, 1_000_000_000)
+        clock_pub.publish(msg)
+
+    sim = 1_000 * 1_000_000_000  # sim time 1000 s, far from wall time
+    deadline = time.time() + 10
+    while clock_pub.get_subscription_count() == 0 and time.time() < deadline:
+        time.sleep(0.05)
+    for i in range(6):
+        set_clock(sim)
+        probe.publish('/t/x1' if i % 2 else '/t/x2', stamp_ns=sim)
+        sim += 50_000_000
+        time.sleep(0.05)
+    # Wall time runs on, sim time stands still: no silence on the sim clock.
+    time.sleep(3 * MATI)
+    _, msg = probe.wait_status(lambda m: _level(m) is not None, after=time.time())
+    assert _level(msg) in ('OK', 'WARN'), loop_status(msg, 'lp').message
+    assert values(loop_status(msg, 'lp'))['violations'] == '0'
+    # Advance the sim clock past last stamp + MATI: ERROR from the watchdog.
+    for _ in range(10):
+        sim += 50_000_000
+        set_clock(sim)
+        time.sleep(0.02)
+    _, msg = probe.wait_status(lambda m: _level(m) == 'ERROR', timeout=5)
+    assert values(loop_status(msg, 'lp'))['violations'] == '1'
