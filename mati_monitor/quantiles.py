@@ -146,10 +146,68 @@ class QuantileSketch:
         elif value < self.min:
             self.min = value
 
-    def update(self, values: Iterable[int | float]) -> None:
-        """Add every value of an iterable."""
+    def update(self, values: Iterable[int | float] | np.ndarray) -> None:
+        """Add every value of an iterable; an integer numpy array is added vectorised.
+
+        The result is the same as :meth:`add` for each value in turn: the same cells (the
+        logarithm is taken by numpy and, for the few values whose cell position lies within
+        ``1e-7`` of a bin edge, again by :func:`math.log` as :meth:`add` does, since the two
+        may differ in the last bit), the same exact ``total``, ``min`` and ``max``.
+
+        Raises
+        ------
+        ValueError
+            If a value is negative or not a number (nothing is added then, for arrays).
+        """
+        if isinstance(values, np.ndarray) and values.dtype.kind in 'iu':
+            self._update_integers(values.reshape(-1))
+            return
         for value in values:
             self.add(value)
+
+    def _update_integers(self, values: np.ndarray) -> None:
+        if not values.size:
+            return
+        low, high = int(values.min()), int(values.max())
+        if low < 0:
+            raise ValueError(f'QuantileSketch takes values >= 0, found {low!r}')
+        counts = np.frombuffer(self._counts, dtype=np.int64)
+        last = counts.size - 1
+        # Integer bounds: an integer v satisfies v < lo iff v < ceil(lo), v > hi iff
+        # v > floor(hi); comparing integers keeps values above 2**53 exact.
+        floor_lo, ceil_hi = math.ceil(self.lo), math.floor(self.hi)
+        if low >= floor_lo and high <= ceil_hi:
+            # All in the log range (the usual case): no masks.
+            counts[1:] += np.bincount(self._cells(values), minlength=last)[:last]
+        else:
+            under = values < floor_lo
+            over = values > ceil_hi
+            inside = ~(under | over)
+            counts[0] += int(np.count_nonzero(under))
+            counts[last] += int(np.count_nonzero(over))
+            if inside.any():
+                counts[1:] += np.bincount(self._cells(values[inside]), minlength=last)[:last]
+        self.count += int(values.size)
+        # Without overflow of int64, numpy's sum is exact; else split into 32-bit halves.
+        self.total += int(values.sum()) if high <= (2**63 - 1) // values.size \
+            else _exact_sum(values)
+        if self.min is None:
+            self.min, self.max = low, high
+        else:
+            self.min = min(self.min, low)
+            self.max = max(self.max, high)
+
+    def _cells(self, values: np.ndarray) -> np.ndarray:
+        """Cell of each value in [lo, hi], minus 1 (the underflow cell), as :meth:`add`."""
+        position = (np.log(values, dtype=np.float64) - self._log_lo) * self._inv_log_gamma
+        cells = position.astype(np.int64)  # truncation, like int() in add(); position >= 0
+        # np.log and math.log may differ in the last bit: near a cell edge, ask math.log.
+        edge = np.flatnonzero(np.abs(position - cells - 0.5) > 0.5 - 1e-7)
+        if edge.size:
+            log_lo, inv = self._log_lo, self._inv_log_gamma
+            cells[edge] = [int((math.log(value) - log_lo) * inv)
+                           for value in values[edge].tolist()]
+        return cells
 
     def _representative(self, index: int) -> float:
         if index == 0:
@@ -211,3 +269,14 @@ class QuantileSketch:
     def quantile(self, q: float) -> float | None:
         """Estimate the quantile of level ``q`` in [0, 1] (None when empty)."""
         return self.quantiles((q,))[0]
+
+
+def _exact_sum(values: np.ndarray) -> int:
+    """Exact Python-int sum of non-negative integers (no int64 overflow)."""
+    total = 0
+    step = 1 << 24  # per piece, the sums of both 32-bit halves stay below 2**63
+    for start in range(0, values.size, step):
+        piece = values[start:start + step].astype(np.uint64)
+        total += (int((piece >> np.uint64(32)).sum()) << 32) \
+            + int((piece & np.uint64(0xFFFFFFFF)).sum())
+    return total

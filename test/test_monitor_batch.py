@@ -1,0 +1,340 @@
+"""``LoopMonitor.observe_many`` against a loop of ``observe``: same events, same state.
+
+The property tests draw streams with every case the core distinguishes -- regular, warning
+and violating intervals, duplicates, zero stamps, stamps shared by channels, late stamps,
+jumps back of the clock, round-robin order -- cut into batches with deadline checks between
+them (so that gaps reported as silences are closed inside a batch), and compare the events
+and the complete internal state (every slot, quantile histograms cell by cell) after each
+batch. The block sizes of the vectorised path are drawn as well, down to one message, so that
+block ends, resets at block starts and the per-message runs after resets are all exercised.
+"""
+
+import dataclasses
+from collections import deque
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from mati_monitor import monitor as monitor_module
+from mati_monitor.monitor import (
+    ChannelSpec,
+    GapClosed,
+    Level,
+    LevelChange,
+    LoopMonitor,
+    MonitorSettings,
+    OrderError,
+    TimeReset,
+    Violation,
+    WarnInterval,
+)
+from mati_monitor.quantiles import QuantileSketch
+
+T0 = 10_000_000
+
+
+# ---------------------------------------------------------------- helpers
+
+def _sketch_state(sketch: QuantileSketch) -> tuple:
+    return (bytes(sketch._counts), _typed(sketch.count), _typed(sketch.total),
+            _typed(sketch.min), _typed(sketch.max))
+
+
+def _typed(value):
+    """A value with its type, so that a numpy integer never passes for a Python int."""
+    if isinstance(value, (list, tuple)):
+        return tuple(_typed(item) for item in value)
+    return (type(value).__name__, value)
+
+
+def _state(mon: LoopMonitor) -> dict:
+    """Every slot of the monitor, with sketches and channels expanded."""
+    out = {}
+    for slot in LoopMonitor.__slots__:
+        value = getattr(mon, slot)
+        if slot == '_intervals':
+            value = _sketch_state(value)
+        elif slot == '_channels':
+            value = [tuple(_sketch_state(getattr(chan, key)) if key == 'sketch'
+                           else _typed(getattr(chan, key)) for key in chan.__slots__)
+                     for chan in value]
+        elif isinstance(value, (deque, list)):
+            value = _typed(list(value))
+        elif not dataclasses.is_dataclass(value):
+            value = _typed(value)
+        out[slot] = value
+    return out
+
+
+def _event_fields(events) -> list:
+    """Events as (class, typed fields), so that int fields must be Python ints."""
+    return [(type(event).__name__, tuple(_typed(getattr(event, f.name))
+                                         for f in dataclasses.fields(event)))
+            for event in events]
+
+
+def _pair(channels: int, nodes: int, **kwargs) -> tuple[LoopMonitor, LoopMonitor]:
+    specs = [ChannelSpec(f'/ch{i}', i % nodes) for i in range(channels)]
+    return (LoopMonitor('loop', specs, MonitorSettings(**kwargs)),
+            LoopMonitor('loop', specs, MonitorSettings(**kwargs)))
+
+
+def _loop(mon: LoopMonitor, stamps, chans, recv) -> tuple[list, np.ndarray]:
+    events, used = [], np.zeros(len(stamps), dtype=bool)
+    for number, (stamp, chan, when) in enumerate(zip(stamps.tolist(), chans.tolist(),
+                                                     recv.tolist(), strict=True)):
+        before = mon._transmissions
+        events += mon.observe(stamp, chan, when)
+        used[number] = mon._transmissions != before
+    return events, used
+
+
+def _assert_same(scalar: LoopMonitor, batch: LoopMonitor, nows) -> None:
+    assert _state(batch) == _state(scalar)
+    for now in nows:
+        assert batch.status(now) == scalar.status(now)
+    assert batch.level is scalar.level
+    assert batch.deadline_ns() == scalar.deadline_ns()
+    assert batch.next_wakeup_ns() == scalar.next_wakeup_ns()
+
+
+@st.composite
+def _streams(draw):
+    """A monitor configuration and a stream of (stamp, channel) batches with checks."""
+    channels = draw(st.integers(1, 3))
+    nodes = draw(st.integers(1, channels))
+    mati = draw(st.integers(1, 60))
+    warn_ratio = draw(st.sampled_from([0.5, 0.8, 1.0]) | st.floats(0.05, 1.0))
+    hold = draw(st.integers(0, 4 * mati))
+    reset = draw(st.integers(1, 12 * mati))
+    rr = draw(st.booleans())
+    config = {'mati_ns': mati, 'warn_ratio': warn_ratio, 'error_hold_ns': hold,
+              'reset_threshold_ns': reset, 'rr_order': tuple(range(nodes)) if rr else None}
+    warn = MonitorSettings(mati_ns=mati, warn_ratio=warn_ratio).warn_ns
+    kinds = st.sampled_from(['ok', 'ok', 'ok', 'warn', 'violation', 'far', 'dup', 'zero',
+                             'shared', 'late', 'reset', 'same_channel', 'check'])
+    ops = draw(st.lists(st.tuples(kinds, st.integers(0, channels - 1), st.integers(0, 1 << 20)),
+                        min_size=1, max_size=120))
+    newest = T0
+    last_of = {}
+    batches, current = [], []
+    recv = T0
+    for kind, chan, salt in ops:
+        if kind == 'check':
+            batches.append((current, newest + salt % (3 * mati + 2)))
+            current = []
+            continue
+        if kind == 'ok':
+            stamp = newest + 1 + salt % max(1, warn - 1)
+        elif kind == 'warn':
+            stamp = newest + warn + salt % (mati - warn + 1)
+        elif kind == 'violation':
+            stamp = newest + mati + 1 + salt % (2 * mati)
+        elif kind == 'far':
+            stamp = newest + salt % (20 * mati + 1)
+        elif kind == 'dup':
+            stamp = last_of.get(chan, newest)
+        elif kind == 'zero':
+            stamp = -(salt % 3)
+        elif kind == 'shared':
+            stamp = newest
+        elif kind == 'late':
+            stamp = newest - 1 - salt % (2 * mati)
+        elif kind == 'same_channel':
+            stamp = last_of.get(chan, newest) + salt % (2 * mati)
+        else:  # reset: a jump back of at least the threshold (sometimes exactly it)
+            stamp = newest - reset - (0 if salt % 3 == 0 else salt % (3 * reset))
+        if stamp > 0:
+            newest = max(newest, stamp)
+            last_of[chan] = max(last_of.get(chan, stamp), stamp)
+        recv += salt % 7
+        current.append((stamp, chan, recv))
+    batches.append((current, None))
+    blocks = (draw(st.integers(1, 9)), draw(st.integers(1, 40)), draw(st.integers(1, 5)),
+              draw(st.integers(1, 12)))
+    return channels, nodes, config, batches, blocks
+
+
+def _set_blocks(blocks) -> tuple:
+    names = ('_FIRST_BLOCK', '_MAX_BLOCK', '_SCALAR_RUN', '_MAX_SCALAR_RUN')
+    old = tuple(getattr(monitor_module, name) for name in names)
+    first, largest, run, longest = blocks
+    for name, value in zip(names, (first, max(first, largest), run, max(run, longest)),
+                           strict=True):
+        setattr(monitor_module, name, value)
+    return old
+
+
+# ---------------------------------------------------------------- properties
+
+@settings(max_examples=400, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(_streams())
+def test_observe_many_equals_observe_loop(case):
+    channels, nodes, config, batches, blocks = case
+    scalar, batch = _pair(channels, nodes, **config)
+    old = _set_blocks(blocks)
+    try:
+        for items, check_at in batches:
+            stamps = np.array([item[0] for item in items], dtype=np.int64)
+            chans = np.array([item[1] for item in items], dtype=np.int64)
+            recv = np.array([item[2] for item in items], dtype=np.int64)
+            expected, expected_used = _loop(scalar, stamps, chans, recv)
+            used = np.ones(stamps.size, dtype=bool)
+            got = batch.observe_many(stamps, chans, recv, used=used)
+            assert isinstance(got, tuple)
+            assert _event_fields(got) == _event_fields(expected)
+            assert np.array_equal(used, expected_used)
+            newest = int(stamps.max()) if stamps.size else T0
+            _assert_same(scalar, batch, (newest, newest + config['mati_ns'] + 1))
+            if check_at is not None:
+                assert batch.check_deadline(check_at) == scalar.check_deadline(check_at)
+                _assert_same(scalar, batch, (check_at,))
+        assert batch.flush(newest + 1) == scalar.flush(newest + 1)
+        _assert_same(scalar, batch, (newest + 1,))
+    finally:
+        _set_blocks(old)
+
+
+@settings(max_examples=60, deadline=None)
+@given(_streams(), st.integers(1, 50))
+def test_reorder_window_falls_back_to_the_same_loop(case, window):
+    channels, nodes, config, batches, _ = case
+    scalar, batch = _pair(channels, nodes, reorder_window_ns=window, **config)
+    for items, check_at in batches:
+        stamps = np.array([item[0] for item in items], dtype=np.int64)
+        chans = np.array([item[1] for item in items], dtype=np.int64)
+        recv = np.array([item[2] for item in items], dtype=np.int64)
+        expected, _ = _loop(scalar, stamps, chans, recv)
+        assert _event_fields(batch.observe_many(stamps, chans, recv)) == \
+            _event_fields(expected)
+        if check_at is not None:
+            assert batch.check_deadline(check_at, check_at) == \
+                scalar.check_deadline(check_at, check_at)
+    assert batch.flush() == scalar.flush()
+    _assert_same(scalar, batch, (T0 + 10**9,))
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.integers(0, 10**14), max_size=300))
+def test_vectorised_sketch_update_equals_add(values):
+    one, many = QuantileSketch(), QuantileSketch()
+    for value in values:
+        one.add(value)
+    many.update(np.array(values, dtype=np.int64))
+    assert _sketch_state(many) == _sketch_state(one)
+    assert many.quantiles((0.0, 0.5, 0.99, 1.0)) == one.quantiles((0.0, 0.5, 0.99, 1.0))
+
+
+# ---------------------------------------------------------------- large and exact cases
+
+def test_sketch_update_at_every_bin_edge_and_beyond_int64_sums():
+    sketch = QuantileSketch()
+    # Integers right at and around the bin edges lo * gamma**k, where np.log and math.log
+    # may round differently.
+    edges = np.unique(np.round(sketch.lo * sketch._gamma ** np.arange(1, 1400)))
+    values = np.concatenate([edges - 1, edges, edges + 1]).astype(np.int64)
+    values = values[values >= 0]
+    one, many = QuantileSketch(), QuantileSketch()
+    for value in values.tolist():
+        one.add(value)
+    many.update(values)
+    assert _sketch_state(many) == _sketch_state(one)
+    big = np.full(4, 2**62, dtype=np.int64)  # the sum overflows int64, not the sketch
+    many.update(big)
+    assert many.total == one.total + 4 * 2**62
+    with pytest.raises(ValueError, match='>= 0'):
+        many.update(np.array([3, -1]))
+
+
+def test_million_messages_with_resets_equal_the_loop():
+    rng = np.random.default_rng(5)
+    count = 200_000
+    mati = 1_000_000
+    steps = rng.choice([300_000, 850_000, 1_200_000, 0], size=count, p=[0.9, 0.05, 0.03, 0.02])
+    stamps = T0 + np.cumsum(steps)
+    stamps[rng.random(count) < 0.001] = 0
+    jumps = rng.random(count) < 0.0005
+    stamps[jumps] -= 5 * 10**9
+    late = rng.random(count) < 0.01
+    stamps[late] -= 400_000
+    chans = rng.integers(0, 2, count)
+    scalar, batch = _pair(2, 2, mati_ns=mati, rr_order=(0, 1))
+    expected, _ = _loop(scalar, stamps, chans, stamps)
+    got = batch.observe_many(stamps, chans, stamps)
+    assert got == tuple(expected)
+    _assert_same(scalar, batch, (int(stamps.max()),))
+    status = batch.status(int(stamps.max()))
+    assert status.resets > 50 and status.violations > 1000 and status.late > 100
+    assert status.order_errors > 1000 and status.duplicates > 100 and status.zero_stamps > 50
+
+
+def test_dense_resets_are_handled_and_exact():
+    # Every other stamp jumps back: the vectorised blocks give way to observe() runs.
+    count = 20_000
+    stamps = np.where(np.arange(count) % 2 == 0, 100 * 10**9, 10 * 10**9) \
+        + np.arange(count) * 1000
+    chans = np.zeros(count, dtype=np.int64)
+    scalar, batch = _pair(1, 1, mati_ns=10**6)
+    expected, _ = _loop(scalar, stamps, chans, stamps)
+    assert batch.observe_many(stamps, chans, stamps) == tuple(expected)
+    _assert_same(scalar, batch, (int(stamps.max()),))
+    assert batch.status(0).resets == count // 2  # each jump back; each jump ahead violates
+    assert batch.status(0).violations == count // 2 - 1
+
+
+def test_example_events_and_bad_input():
+    mon = LoopMonitor('loop', [ChannelSpec('/a', 0), ChannelSpec('/b', 1)],
+                      MonitorSettings(mati_ns=100, warn_ratio=0.8, error_hold_ns=50,
+                                      reset_threshold_ns=500, rr_order=(0, 1)))
+    stamps = np.array([1000, 1050, 1050, 1140, 1300, 0, 1290, 1350, 1350, 100])
+    chans = np.array([0, 1, 0, 0, 1, 0, 0, 1, 1, 0])
+    used = np.zeros(stamps.size, dtype=bool)
+    events = mon.observe_many(stamps, chans, stamps, used=used)
+    assert events[:8] == (
+        LevelChange('loop', Level.STALE, Level.OK, 1000),
+        WarnInterval('loop', 1140, 1050, 90, 100, 80, '/a', '/b'),
+        LevelChange('loop', Level.OK, Level.WARN, 1140),
+        Violation('interval', 'loop', 1300, 1140, 160, 100, '/b', '/a'),
+        LevelChange('loop', Level.WARN, Level.ERROR, 1300),
+        OrderError('loop', 1350, 1, 0, '/b'),
+        LevelChange('loop', Level.ERROR, Level.OK, 1350),
+        TimeReset('loop', 100, 1350, 1250, '/a'))
+    assert used.tolist() == [True, True, False, True, True, False, False, True, False, True]
+    status = mon.status(100)
+    assert (status.transmissions, status.warnings, status.violations, status.zero_stamps,
+            status.late, status.duplicates, status.resets, status.order_errors) == \
+        (6, 1, 1, 1, 1, 1, 1, 1)
+    assert [chan.messages for chan in status.channels] == [6, 4]
+    assert mon.observe_many(np.zeros(0, np.int64), np.zeros(0, np.int64),
+                            np.zeros(0, np.int64)) == ()
+    with pytest.raises(IndexError, match='out of range'):
+        mon.observe_many(np.array([5]), np.array([2]), np.array([5]))
+    with pytest.raises(IndexError, match='< 0'):
+        mon.observe_many(np.array([5]), np.array([-1]), np.array([5]))
+    with pytest.raises(ValueError, match='1-D'):
+        mon.observe_many(np.array([5, 6]), np.array([0]), np.array([5, 6]))
+    with pytest.raises(ValueError, match='integers'):
+        mon.observe_many(np.array([5.0]), np.array([0]), np.array([5]))
+    windowed = LoopMonitor('w', [ChannelSpec('/a')],
+                           MonitorSettings(mati_ns=100, reorder_window_ns=10))
+    with pytest.raises(ValueError, match='reorder'):
+        windowed.observe_many(np.array([5]), np.array([0]), np.array([5]),
+                              used=np.zeros(1, dtype=bool))
+
+
+def test_gap_reported_as_silence_is_closed_inside_a_batch():
+    scalar, batch = _pair(1, 1, mati_ns=100)
+    for mon in (scalar, batch):
+        mon.observe(1000, 0, 1000)
+        silence = mon.check_deadline(1200)
+        assert isinstance(silence[0], Violation) and silence[0].kind == 'silence'
+    stamps = np.array([1250, 1300, 1500])
+    expected, _ = _loop(scalar, stamps, np.zeros(3, np.int64), stamps)
+    got = batch.observe_many(stamps, np.zeros(3, np.int64), stamps)
+    assert got == tuple(expected)
+    assert isinstance(got[0], GapClosed) and got[0].interval_ns == 250
+    assert sum(isinstance(event, Violation) for event in got) == 1  # 1300 -> 1500
+    _assert_same(scalar, batch, (1500,))
+    assert batch.status(1500).violations == 2
