@@ -20,7 +20,7 @@ from mati_monitor.errors import MatiError
 
 __all__ = [
     'MalformedMessageError', 'MalformedMessage', 'STAMP_BYTES', 'header_stamp_ns',
-    'header_stamps_ns', 'header_stamps_at', 'has_header',
+    'header_stamps_ns', 'header_stamps_at', 'has_header', 'gather_u64_le',
 ]
 
 #: Bytes a message needs for its stamp to be read: encapsulation (4), sec (4), nanosec (4).
@@ -30,6 +30,8 @@ _LE = struct.Struct('<iI')
 _BE = struct.Struct('>iI')
 _LE_INDEX = np.arange(4, 12, dtype=np.int64)
 _BE_INDEX = np.array([7, 6, 5, 4, 11, 10, 9, 8], dtype=np.int64)
+# Below this many positions, gathering the eight bytes of each value is faster.
+_WORD_GATHER_MIN = 1024
 _HEADER_TYPES = frozenset({'std_msgs/Header', 'std_msgs/msg/Header', 'Header'})
 
 
@@ -65,6 +67,47 @@ def header_stamp_ns(data: bytes | bytearray | memoryview) -> int:
             '(0x0000 or 0x0001)')
     sec, nanosec = (_LE if data[1] else _BE).unpack_from(data, 4)
     return sec * 1_000_000_000 + nanosec
+
+
+def _byte_gather_u64(buffer: np.ndarray, positions: np.ndarray) -> np.ndarray:
+    return buffer[positions[:, None] + np.arange(8)].view('<u8').reshape(-1)
+
+
+def gather_u64_le(buffer: np.ndarray, positions: np.ndarray) -> np.ndarray:
+    """Return the little-endian ``uint64`` at each (unaligned) byte position of a buffer.
+
+    Each value is put together from the two aligned 8-byte words it straddles (two gathers
+    and shifts instead of eight byte gathers); positions within 8 bytes of either end of the
+    aligned part fall back to byte gathers. The caller guarantees ``position + 8 <=
+    buffer.size``.
+
+    Parameters
+    ----------
+    buffer : numpy.ndarray of uint8
+        1-D, contiguous.
+    positions : numpy.ndarray of int64
+        Byte offsets.
+
+    Returns
+    -------
+    numpy.ndarray of uint64
+    """
+    positions = np.asarray(positions, dtype=np.int64).reshape(-1)
+    if positions.size < _WORD_GATHER_MIN:
+        return _byte_gather_u64(buffer, positions)
+    skip = -buffer.__array_interface__['data'][0] % 8  # bytes before the first aligned word
+    words = buffer[skip:skip + (buffer.size - skip) // 8 * 8].view('<u8')
+    relative = positions - skip
+    if int(relative.min()) < 0 or (int(relative.max()) >> 3) + 1 >= words.size:
+        inside = (relative >= 0) & ((relative >> 3) + 1 < words.size)
+        out = np.empty(positions.size, dtype=np.uint64)
+        out[inside] = gather_u64_le(buffer, positions[inside])
+        out[~inside] = _byte_gather_u64(buffer, positions[~inside])
+        return out
+    index = relative >> 3
+    shift = (relative & 7).astype(np.uint64) << np.uint64(3)
+    # A shift by 64 gives 0 in numpy, so an aligned position takes the first word only.
+    return (words[index] >> shift) | (words[index + 1] << (np.uint64(64) - shift))
 
 
 def header_stamps_at(
@@ -103,6 +146,11 @@ def header_stamps_at(
     safe = np.where(valid, offsets, 0)
     kind = buffer[safe].astype(np.int64) << 8 | buffer[safe + 1]
     valid &= kind <= 1
+    if valid.all() and (kind == 1).all():
+        # Little endian, the usual case: sec and nanosec are one 8-byte word at offset 4.
+        word = gather_u64_le(buffer, safe + 4)
+        sec = (word & np.uint64(0xFFFFFFFF)).astype(np.uint32).view(np.int32).astype(np.int64)
+        return sec * 1_000_000_000 + (word >> np.uint64(32)).astype(np.int64), valid
     # Gather sec and nanosec as little-endian words: big-endian messages get their bytes
     # reversed within each word by the index pattern, so one view decodes both orders.
     pattern = np.where((kind == 1)[:, None], _LE_INDEX, _BE_INDEX)

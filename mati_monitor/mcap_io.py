@@ -23,7 +23,7 @@ import re
 import struct
 import time
 import zlib
-from collections.abc import Iterable, Iterator, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any, NamedTuple
@@ -31,7 +31,7 @@ from typing import IO, Any, NamedTuple
 import numpy as np
 
 from mati_monitor import __version__
-from mati_monitor.cdr import has_header, header_stamps_at
+from mati_monitor.cdr import gather_u64_le, has_header, header_stamps_at
 from mati_monitor.errors import BagError, ConfigError, MatiError
 from mati_monitor.msgdefs import ROS2MSG, definition_text, normalize_type
 
@@ -46,7 +46,7 @@ except ImportError:  # pragma: no cover - lz4 is an mcap dependency
 
 __all__ = [
     'PROFILE', 'MESSAGE_ENCODING', 'SCHEMA_ENCODING', 'LIBRARY', 'offered_qos_yaml',
-    'BagWriter', 'SplitWriter', 'RawMessage', 'TopicInfo', 'Bag', 'open_bag',
+    'BagWriter', 'SplitWriter', 'RawMessage', 'TopicInfo', 'Arrivals', 'Bag', 'open_bag',
     'RecoverResult', 'recover', 'PART_SUFFIX',
 ]
 
@@ -452,7 +452,7 @@ def _decompress(compression: str, data: memoryview, size: int, where: str) -> np
 
 
 def _gather_u64(arr: np.ndarray, positions: np.ndarray) -> np.ndarray:
-    return arr[positions[:, None] + np.arange(8)].view('<u8').reshape(-1)
+    return gather_u64_le(arr, positions)
 
 
 class _Walk:
@@ -811,15 +811,16 @@ class _McapFile:
         return out
 
 
-def _fields(region: _Region) -> tuple[np.ndarray, ...]:
-    """Return channel ids, log times, publish times, data offsets and data lengths."""
+def _fields(region: _Region, publish: bool = True) -> tuple[np.ndarray | None, ...]:
+    """Return channel ids, log times, publish times (None unless ``publish``), data offsets
+    and data lengths."""
     arr, pos = region
     length = _gather_u64(arr, pos + 1).astype(np.int64)
     if length.size and int(length.min()) < _MESSAGE_HEAD - 9:
         raise ValueError(f'message record of {int(length.min())} bytes, fewer than its fields')
     channel = arr[pos[:, None] + np.arange(9, 11)].view('<u2').reshape(-1)
     log_time = _gather_u64(arr, pos + 15).view(np.int64)
-    publish_time = _gather_u64(arr, pos + 23).view(np.int64)
+    publish_time = _gather_u64(arr, pos + 23).view(np.int64) if publish else None
     return channel, log_time, publish_time, pos + _MESSAGE_HEAD, length - 22
 
 
@@ -901,6 +902,34 @@ def _bag_files(path: Path) -> list[Path]:
     if not files:
         raise BagError(f'{path}: directory holds no .mcap file')
     return files
+
+
+@dataclass(frozen=True, eq=False)
+class Arrivals:
+    """Messages of some topics in receive order, as :meth:`Bag.arrivals` returns them.
+
+    Attributes
+    ----------
+    topics : tuple of str
+        The topics, in the order asked for; ``topic_index`` indexes it.
+    topic_index : numpy.ndarray of intp
+        Topic of each message.
+    log_time_ns : numpy.ndarray of int64
+        Receive time of each message (MCAP log time), non-decreasing.
+    stamp_ns : numpy.ndarray of int64
+        Header stamp, or the receive time for ``stamp='receive'``.
+    malformed : tuple of int
+        Per topic, messages dropped because no header stamp could be read.
+    """
+
+    topics: tuple[str, ...]
+    topic_index: np.ndarray
+    log_time_ns: np.ndarray
+    stamp_ns: np.ndarray
+    malformed: tuple[int, ...]
+
+    def __len__(self) -> int:
+        return int(self.topic_index.size)
 
 
 class Bag:
@@ -1013,9 +1042,10 @@ class Bag:
                         yield RawMessage(name, log_ns, pub_ns, bytes(mv[offset:offset + length]))
 
     @staticmethod
-    def _fields(mcap_file: _McapFile, region: _Region) -> tuple[np.ndarray, ...]:
+    def _fields(mcap_file: _McapFile, region: _Region,
+                publish: bool = True) -> tuple[np.ndarray | None, ...]:
         try:
-            return _fields(region)
+            return _fields(region, publish)
         except ValueError as exc:
             raise BagError(f'{mcap_file.path}: corrupt file: {exc}') from None
 
@@ -1057,14 +1087,79 @@ class Bag:
         if on_malformed not in ('raise', 'drop'):
             raise ConfigError(f'on_malformed {on_malformed!r} is not raise or drop')
         selected = self._selection(topics)
+        index, log_time, values, _ = self._gather(selected, stamp, on_malformed)
+        if len(selected) > 1:
+            order = np.argsort(index, kind='stable')  # radix sort on int16
+            index, log_time, values = index[order], log_time[order], values[order]
+        bounds = np.searchsorted(index, np.arange(len(selected) + 1), side='left')
+        result = {}
+        for number, name in enumerate(selected):
+            part = slice(bounds[number], bounds[number + 1])
+            key, topic_values = log_time[part], values[part]
+            if key.size > 1 and np.any(key[1:] < key[:-1]):
+                topic_values = topic_values[np.argsort(key, kind='stable')]
+            result[name] = np.ascontiguousarray(topic_values, dtype=np.int64)
+        return result
+
+    def arrivals(
+        self, topics: Iterable[str] | None = None, stamp: str = 'header', *,
+        on_malformed: str = 'raise', progress: Callable[[int], None] | None = None,
+    ) -> 'Arrivals':
+        """Return the messages of the chosen topics merged in receive order, without payload.
+
+        This is what a monitor sees: one row per message with its topic, receive time (the
+        MCAP log time) and stamp, ordered by receive time, ties in file order. Like
+        :meth:`stamps`, messages are not deserialised, and everything is read in one pass.
+
+        Parameters
+        ----------
+        topics : iterable of str, optional
+            Topic names; all topics when omitted.
+        stamp : {'header', 'receive'}
+            Which time ``stamp_ns`` holds.
+        on_malformed : {'raise', 'drop'}
+            What to do with messages too short for a stamp or not plain CDR; dropped ones
+            are counted in :attr:`Arrivals.malformed`.
+        progress : callable, optional
+            Called with the number of messages of the chosen topics read so far, after each
+            chunk.
+
+        Raises
+        ------
+        BagError
+            As :meth:`stamps`.
+        """
+        selected = self._selection(topics)
+        index, log_time, values, bad = self._gather(selected, stamp, on_malformed, progress)
+        if log_time.size > 1 and np.any(log_time[1:] < log_time[:-1]):
+            order = np.argsort(log_time, kind='stable')
+            index, log_time, values = index[order], log_time[order], values[order]
+        return Arrivals(tuple(selected), np.ascontiguousarray(index, dtype=np.intp),
+                        np.ascontiguousarray(log_time, dtype=np.int64),
+                        np.ascontiguousarray(values, dtype=np.int64), tuple(bad))
+
+    def _gather(
+        self, selected: list[str], stamp: str, on_malformed: str,
+        progress: Callable[[int], None] | None = None,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[int]]:
+        """Topic index, log time and stamp of every message of ``selected``, in file order.
+
+        Returns the malformed messages dropped per topic as the fourth item.
+        """
+        if stamp not in ('header', 'receive'):
+            raise ConfigError(f'stamp {stamp!r} is not header or receive')
+        if on_malformed not in ('raise', 'drop'):
+            raise ConfigError(f'on_malformed {on_malformed!r} is not raise or drop')
         if stamp == 'header':
             for name in selected:
                 self._check_header(name)
         lookup = {name: index for index, name in enumerate(selected)}
         pieces: list[tuple[np.ndarray, ...]] = []
+        done = 0
         for mcap_file in self._open():
             for region in mcap_file.regions():
-                channel, log_time, _, offsets, lengths = self._fields(mcap_file, region)
+                channel, log_time, _, offsets, lengths = self._fields(mcap_file, region,
+                                                                      publish=False)
                 table = np.full(1 << 16, -1, dtype=np.int16)
                 for cid, ch in mcap_file.channels.items():
                     table[cid] = lookup.get(ch.topic, -1)
@@ -1078,30 +1173,23 @@ class Bag:
                 else:
                     values, valid = header_stamps_at(region.arr, offsets, lengths)
                 pieces.append((index, log_time, values, valid))
+                if progress is not None:
+                    done += int(index.size)
+                    progress(done)
+        bad = [0] * len(selected)
         if not pieces:
-            return {name: np.zeros(0, dtype=np.int64) for name in selected}
+            empty = np.zeros(0, dtype=np.int64)
+            return np.zeros(0, dtype=np.int16), empty, empty, bad
         index, log_time, values, valid = (np.concatenate(p) for p in zip(*pieces, strict=True))
         if not valid.all():
-            bad = np.bincount(index[~valid], minlength=len(selected))
+            bad = np.bincount(index[~valid], minlength=len(selected)).tolist()
             if on_malformed == 'raise':
                 worst = ', '.join(f'{count} on {name}'
-                                  for name, count in zip(selected, bad.tolist(), strict=True)
-                                  if count)
+                                  for name, count in zip(selected, bad, strict=True) if count)
                 raise BagError(f'{self.path}: malformed messages without a readable header '
                                f'stamp: {worst}')
             index, log_time, values = index[valid], log_time[valid], values[valid]
-        if len(selected) > 1:
-            order = np.argsort(index, kind='stable')  # radix sort on int16
-            index, log_time, values = index[order], log_time[order], values[order]
-        bounds = np.searchsorted(index, np.arange(len(selected) + 1), side='left')
-        result = {}
-        for number, name in enumerate(selected):
-            part = slice(bounds[number], bounds[number + 1])
-            key, topic_values = log_time[part], values[part]
-            if key.size > 1 and np.any(key[1:] < key[:-1]):
-                topic_values = topic_values[np.argsort(key, kind='stable')]
-            result[name] = np.ascontiguousarray(topic_values, dtype=np.int64)
-        return result
+        return index, log_time, values, bad
 
     def _check_header(self, topic: str) -> None:
         info = self._topics[topic]

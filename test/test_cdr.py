@@ -16,6 +16,7 @@ from std_msgs.msg import Header
 from mati_monitor.cdr import (
     MalformedMessage,
     MalformedMessageError,
+    gather_u64_le,
     has_header,
     header_stamp_ns,
     header_stamps_at,
@@ -124,6 +125,27 @@ def test_vectorised_equals_scalar_property(buffers):
             assert not ok
         else:
             assert ok and stamp == expected
+
+
+def test_gather_u64_le_at_every_alignment_and_both_ends():
+    rng = np.random.default_rng(11)
+    raw = rng.integers(0, 256, 4099, dtype=np.uint8)
+    for start in range(9):  # buffers starting at every alignment
+        buffer = raw[start:]
+        positions = np.concatenate([np.arange(buffer.size - 7),
+                                    rng.integers(0, buffer.size - 7, 500)])
+        expected = [struct.unpack_from('<Q', buffer.tobytes(), p)[0] for p in positions]
+        assert gather_u64_le(buffer, positions).tolist() == expected
+
+
+def test_many_little_endian_stamps_take_the_word_path_exactly():
+    # More than 64 messages, all little endian: one 8-byte read per stamp, at odd offsets.
+    messages = [serialization.serialize_message(_header(sec, 999_999_999 - sec % 10**9,
+                                                        'f' * (sec % 7)))
+                for sec in range(-300, 2**31 - 1, 2**31 // 500)]
+    stamps, valid = header_stamps_ns(messages)
+    assert valid.all() and len(messages) > 64
+    assert stamps.tolist() == [header_stamp_ns(data) for data in messages]
 
 
 @pytest.mark.parametrize(('msg_type', 'expected'), [

@@ -1,0 +1,652 @@
+"""``mati replay BAG... --config LOOPS.yaml``: check recorded bags against the certified MATI.
+
+Offline, a bag gets the verdict the live node would have given: for each loop of the config,
+:func:`mati_monitor.plan.plan_loop` gives the MATI (the same number the node checks), the
+loop's topics are read without deserialising a message (:meth:`Bag.arrivals
+<mati_monitor.mcap_io.Bag.arrivals>`: header stamps straight from the CDR bytes, or the
+receive time), merged in receive order as the node's callbacks saw them, and fed to the same
+core, :class:`~mati_monitor.monitor.LoopMonitor`, through its vectorised
+:meth:`~mati_monitor.monitor.LoopMonitor.observe_many`. No rclpy is needed.
+
+A BAG is a ``.mcap`` file or a rosbag2 directory (``metadata.yaml`` plus ``.mcap`` files, or
+just ``.mcap`` files such as the node's ``record: all`` split files); several BAGs are read
+one after the other as one stream. The node's own evidence files are bags like any other.
+
+What replay cannot see
+----------------------
+A bag holds messages, not the clock between them: a silence after the last message of a bag
+is not reported (the node's watchdog reports it once it exceeds the MATI). A silence inside
+the bag is one violation here as in the node, where it is found by the clock and the closing
+message then only records its length.
+
+Exit codes: 0 without violations, 1 with at least one, 2 for bad input (a missing or corrupt
+bag, a topic of the config that no bag has, a bad config), with one line on stderr.
+"""
+
+import argparse
+import json
+import math
+import os
+import struct
+import sys
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from mati_monitor.errors import EXIT_OK, EXIT_VIOLATIONS, BagError, ConfigError, MatiError
+from mati_monitor.loops import STAMP_SOURCES, LoopConfig, load_loops, monitor_for
+from mati_monitor.monitor import NS_PER_S, LoopStatus, Violation
+from mati_monitor.plan import LoopPlan, plan_loop
+
+__all__ = ['add_arguments', 'run', 'ReplayViolation', 'LoopReplay', 'replay_bags',
+           'format_report', 'report_json', 'plot_replay', 'TABLE_VIOLATIONS']
+
+#: Violations listed per loop in the table (all of them are in ``--json``).
+TABLE_VIOLATIONS = 20
+#: Below this many messages no progress bar is drawn.
+_PROGRESS_MIN = 200_000
+#: Timelines longer than this are drawn as a per-bin envelope (min and max of each bin).
+_PLOT_POINTS = 20_000
+
+
+@dataclass(frozen=True)
+class ReplayViolation:
+    """One interval longer than the MATI.
+
+    Attributes
+    ----------
+    stamp_ns : int
+        The stamp of the transmission that ended the interval.
+    prev_stamp_ns : int
+        The transmission before it.
+    interval_ns : int
+        ``stamp_ns - prev_stamp_ns`` (> the MATI).
+    topic, prev_topic : str
+        The channels of the two transmissions.
+    """
+
+    stamp_ns: int
+    prev_stamp_ns: int
+    interval_ns: int
+    topic: str
+    prev_topic: str
+
+    @property
+    def stamp_s(self) -> float:
+        """``stamp_ns`` in seconds."""
+        return self.stamp_ns / NS_PER_S
+
+    @property
+    def interval_s(self) -> float:
+        """``interval_ns`` in seconds."""
+        return self.interval_ns / NS_PER_S
+
+    def as_dict(self) -> dict[str, object]:
+        """JSON-ready facts (``stamp_s``, ``interval_s``, ``topic`` and the exact ns)."""
+        return {'stamp_s': self.stamp_s, 'interval_s': self.interval_s, 'topic': self.topic,
+                'stamp_ns': self.stamp_ns, 'interval_ns': self.interval_ns,
+                'prev_stamp_ns': self.prev_stamp_ns, 'prev_topic': self.prev_topic}
+
+
+@dataclass(frozen=True)
+class LoopReplay:
+    """The verdict of one loop over the replayed bags.
+
+    Attributes
+    ----------
+    plan : LoopPlan
+        The loop's config and its MATI with provenance (as the node uses it).
+    stamp : {'header', 'receive'}
+        Where the transmission times came from.
+    messages : int
+        Messages of the loop's topics fed to the monitor.
+    malformed : int
+        Messages skipped because no header stamp could be read (the node skips them too).
+    status : LoopStatus
+        The monitor's final status, at the newest stamp.
+    violations : tuple of ReplayViolation
+        Every interval above the MATI, in order.
+    recorded_violations : int
+        ``mati_violation`` records of this loop in the bags (the node's evidence files and
+        ``record: all`` files carry one per violation it reported, silences included).
+    timeline_ns : numpy.ndarray
+        Stamps of the merged transmissions, in order (for the plot; not compared).
+    timeline_exact : bool
+        False for loops with a reorder window, whose timeline is the sorted stamps.
+    """
+
+    plan: LoopPlan
+    stamp: str
+    messages: int
+    malformed: int
+    status: LoopStatus
+    violations: tuple[ReplayViolation, ...]
+    recorded_violations: int = 0
+    timeline_ns: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64),
+                                    compare=False, repr=False)
+    timeline_exact: bool = True
+
+    @property
+    def name(self) -> str:
+        """Loop name."""
+        return self.plan.config.name
+
+    @property
+    def mati_ns(self) -> int:
+        """The MATI checked against, in ns."""
+        return self.plan.mati_ns
+
+    def intervals_ns(self) -> np.ndarray:
+        """The intervals of the timeline (positive steps; a clock reset starts anew)."""
+        steps = np.diff(self.timeline_ns)
+        return steps[steps > 0]
+
+    def as_dict(self) -> dict[str, object]:
+        """JSON-ready summary: the keys of ``--json`` for one loop."""
+        status = self.status
+        return {
+            'name': self.name,
+            'mati_s': self.plan.mati_s,
+            'transmissions': status.transmissions,
+            'max_interval_s': _seconds(status.max_interval_ns),
+            'p99_interval_s': _seconds(status.p99_interval_ns),
+            'warnings': status.warnings,
+            'violations': [violation.as_dict() for violation in self.violations],
+            'mati_ns': self.plan.mati_ns,
+            'warn_s': status.warn_ns / NS_PER_S,
+            'method': self.plan.method,
+            'verified': self.plan.verified,
+            'delta': self.plan.delta,
+            'stamp': self.stamp,
+            'messages': self.messages,
+            'malformed': self.malformed,
+            'mean_interval_s': _seconds(status.mean_interval_ns),
+            'p50_interval_s': _seconds(status.p50_interval_ns),
+            'last_interval_s': _seconds(status.last_interval_ns),
+            'worst_ratio': status.worst_ratio,
+            'violation_count': len(self.violations),
+            'duplicates': status.duplicates,
+            'late': status.late,
+            'zero_stamps': status.zero_stamps,
+            'resets': status.resets,
+            'order_errors': status.order_errors,
+            'recorded_violations': self.recorded_violations,
+            'channels': [{'topic': chan.name, 'node': chan.node, 'messages': chan.messages,
+                          'max_interval_s': _seconds(chan.max_interval_ns)}
+                         for chan in status.channels],
+        }
+
+
+def _seconds(ns: int | float | None) -> float | None:
+    return None if ns is None else ns / NS_PER_S
+
+
+# --------------------------------------------------------------------------------------------
+# Reading and checking
+
+
+def _stamp_source(loop: LoopConfig, override: str | None) -> str:
+    if override is not None:
+        return override
+    sources = {chan.stamp for chan in loop.channels}
+    if len(sources) > 1:
+        # As the node: one loop, one clock.
+        raise ConfigError(f'loop {loop.name}: all channels of a loop must use the same stamp '
+                          'source (header or receive); or give --stamp')
+    return sources.pop()
+
+
+def _open_bags(paths: Sequence[Path]) -> list:
+    from mati_monitor.mcap_io import open_bag
+
+    bags = []
+    try:
+        for path in paths:
+            bags.append(_guarded(path, lambda p=path: open_bag(p)))
+    except BaseException:
+        for bag in bags:
+            bag.close()
+        raise
+    return bags
+
+
+def _guarded(path: Path, action: Callable):
+    """Run a bag operation; a low-level failure on damaged input becomes a BagError."""
+    try:
+        return action()
+    except MatiError:
+        raise
+    except (OSError, ValueError, IndexError, KeyError, struct.error, OverflowError) as exc:
+        text = ' '.join(str(exc).split()) or type(exc).__name__
+        raise BagError(f'{path}: corrupt or unreadable bag: {text}') from None
+
+
+def _describe(paths: Sequence[Path]) -> str:
+    return str(paths[0]) if len(paths) == 1 else f'none of {", ".join(map(str, paths))}'
+
+
+def replay_bags(
+    bag_paths: Sequence[str | os.PathLike], loops: Sequence[LoopConfig], *,
+    stamp: str | None = None, use_cache: bool = True, plans: Sequence[LoopPlan] | None = None,
+    progress: Callable[[int, int, str], None] | None = None,
+) -> tuple[LoopReplay, ...]:
+    """Replay bags through the monitor core, loop by loop.
+
+    Parameters
+    ----------
+    bag_paths : sequence of path
+        ``.mcap`` files or rosbag2 directories, read in this order as one stream.
+    loops : sequence of LoopConfig
+        From :func:`mati_monitor.loops.load_loops`.
+    stamp : {'header', 'receive'}, optional
+        Override the channels' stamp source.
+    use_cache : bool
+        Use the certificate cache in :func:`mati_monitor.plan.plan_loop`.
+    plans : sequence of LoopPlan, optional
+        The loops' plans when already made (one per loop, same order).
+    progress : callable, optional
+        ``progress(done, total, label)`` in messages, while reading.
+
+    Returns
+    -------
+    tuple of LoopReplay
+        One per loop, in config order.
+
+    Raises
+    ------
+    BagError
+        For a missing, corrupt or truncated bag, a topic of a loop that no bag has, or a
+        header stamp asked of a type without a header.
+    ConfigError
+        For a bad stamp source or loop setting.
+    """
+    if stamp is not None and stamp not in STAMP_SOURCES:
+        raise ConfigError(f'stamp must be header or receive, found {stamp!r}')
+    paths = [Path(path) for path in bag_paths]
+    if not paths:
+        raise ConfigError('no bag given')
+    if plans is None:
+        plans = [plan_loop(loop, use_cache=use_cache) for loop in loops]
+    sources = [_stamp_source(loop, stamp) for loop in loops]
+    bags = _open_bags(paths)
+    try:
+        for loop in loops:
+            for chan in loop.channels:
+                if not any(chan.topic in bag.topics for bag in bags):
+                    present = sorted({name for bag in bags for name in bag.topics})
+                    raise BagError(f'{_describe(paths)}: no topic {chan.topic} of loop '
+                                   f'{loop.name} (the bag has '
+                                   f'{", ".join(present) or "no topics"})')
+        # One pass per bag and stamp source over the topics of all loops that use it.
+        wanted = {source: list(dict.fromkeys(chan.topic for loop, src in zip(loops, sources,
+                                                                               strict=True)
+                                             if src == source for chan in loop.channels))
+                  for source in set(sources)}
+        total = sum(_count(bag, topics) for bag in bags for topics in wanted.values())
+        reads: dict[str, list] = {source: [] for source in wanted}
+        done = 0
+        for bag, path in zip(bags, paths, strict=True):
+            for source, topics in wanted.items():
+                present = [topic for topic in topics if topic in bag.topics]
+                if not present:
+                    continue
+                offset = done
+
+                def report(count: int, offset: int = offset, path: Path = path) -> None:
+                    if progress is not None:
+                        progress(offset + count, total, f'replay: reading {path.name}')
+
+                arrivals = _guarded(path, lambda b=bag, t=present, s=source, r=report:
+                                    b.arrivals(t, s, on_malformed='drop', progress=r))
+                done += len(arrivals) + sum(arrivals.malformed)
+                _check_counts(bag, path, arrivals)
+                reads[source].append(arrivals)
+        recorded = _recorded_violations(bags, paths)
+    finally:
+        for bag in bags:
+            bag.close()
+    results = []
+    for loop, plan, source in zip(loops, plans, sources, strict=True):
+        if progress is not None:
+            progress(total, total, f'replay: checking {loop.name}')
+        results.append(_check_loop(loop, plan, source, reads[source],
+                                   recorded.get(loop.name, 0)))
+    return tuple(results)
+
+
+def _check_counts(bag, path: Path, arrivals) -> None:
+    """Messages read per topic must match the bag's statistics record, when it has one.
+
+    A damaged opcode makes a whole chunk look like an unknown record, which MCAP readers
+    skip: without this check its messages would be silently missing from the verdict.
+    """
+    read = np.bincount(arrivals.topic_index, minlength=len(arrivals.topics))
+    for topic, count, dropped in zip(arrivals.topics, read.tolist(), arrivals.malformed,
+                                     strict=True):
+        expected = bag.topic_info(topic).message_count
+        if expected is not None and expected != count + dropped:
+            raise BagError(f'{path}: {count + dropped} message(s) of {topic} found but the '
+                           f'statistics record {expected} (corrupt file)')
+
+
+def _count(bag, topics: Sequence[str]) -> int:
+    counts = [bag.topic_info(topic).message_count for topic in topics if topic in bag.topics]
+    return sum(count or 0 for count in counts)
+
+
+def _recorded_violations(bags: Sequence, paths: Sequence[Path]) -> dict[str, int]:
+    from mati_monitor.recorder import VIOLATION_METADATA
+
+    counts: dict[str, int] = {}
+    for bag, path in zip(bags, paths, strict=True):
+        for _, record in _guarded(path, lambda b=bag: b.metadata(VIOLATION_METADATA)):
+            loop = record.get('loop', '')
+            counts[loop] = counts.get(loop, 0) + 1
+    return counts
+
+
+def _check_loop(loop: LoopConfig, plan: LoopPlan, source: str, reads: list,
+                recorded: int) -> LoopReplay:
+    """Merge the loop's channels from every read (in bag order) and run the monitor."""
+    channel_of = {chan.topic: index for index, chan in enumerate(loop.channels)}
+    stamps, chans, recv = [], [], []
+    malformed = 0
+    for arrivals in reads:
+        table = np.array([channel_of.get(topic, -1) for topic in arrivals.topics],
+                         dtype=np.intp)
+        malformed += sum(count for topic, count in zip(arrivals.topics, arrivals.malformed,
+                                                       strict=True) if topic in channel_of)
+        index = table[arrivals.topic_index]
+        keep = index >= 0
+        if keep.all():
+            stamps.append(arrivals.stamp_ns)
+            chans.append(index)
+            recv.append(arrivals.log_time_ns)
+        else:
+            stamps.append(arrivals.stamp_ns[keep])
+            chans.append(index[keep])
+            recv.append(arrivals.log_time_ns[keep])
+    empty = np.zeros(0, dtype=np.int64)
+    stamps = np.concatenate(stamps) if stamps else empty
+    chans = np.concatenate(chans) if chans else empty
+    recv = np.concatenate(recv) if recv else empty
+    monitor = monitor_for(loop, plan.mati_ns, plan.protocol)
+    exact = monitor.settings.reorder_window_ns == 0
+    used = np.zeros(stamps.size, dtype=bool) if exact else None
+    events = monitor.observe_many(stamps, chans, recv, used=used) + monitor.flush()
+    violations = tuple(
+        ReplayViolation(event.stamp_ns, event.prev_stamp_ns, event.interval_ns,
+                        event.channel, event.prev_channel)
+        for event in events if isinstance(event, Violation))
+    newest = monitor.newest_ns
+    status = monitor.status(newest if newest is not None else 0)
+    if exact:
+        timeline = stamps[used]
+    else:
+        timeline = np.unique(stamps[stamps > 0])
+    return LoopReplay(plan=plan, stamp=source, messages=int(stamps.size), malformed=malformed,
+                      status=status, violations=violations, recorded_violations=recorded,
+                      timeline_ns=timeline, timeline_exact=exact)
+
+
+# --------------------------------------------------------------------------------------------
+# Output
+
+
+def _fmt_s(ns: int | float | None) -> str:
+    return '-' if ns is None else f'{ns / NS_PER_S:.6g}'
+
+
+def _fmt_stamp(ns: int) -> str:
+    """An absolute stamp in seconds with all nine digits of its nanoseconds."""
+    sign = '-' if ns < 0 else ''
+    seconds, rest = divmod(abs(int(ns)), NS_PER_S)
+    return f'{sign}{seconds}.{rest:09d}'
+
+
+def _fmt_interval(ns: int) -> str:
+    """A duration in seconds, exact to the nanosecond, without trailing zeros."""
+    text = _fmt_stamp(ns).rstrip('0')
+    return text + '0' if text.endswith('.') else text
+
+
+def _provenance(plan: LoopPlan) -> str:
+    if plan.method == 'fixed':
+        return 'fixed in the config, not certified here'
+    delta = f'delta {plan.delta:g}, ' if plan.delta is not None else ''
+    return f'{delta}{plan.method}, verified {plan.verified}, certificate {plan.origin}'
+
+
+def format_report(results: Sequence[LoopReplay], bag_paths: Sequence[str | os.PathLike],
+                  limit: int = TABLE_VIOLATIONS) -> str:
+    """Return the text report: a block per loop and a verdict line.
+
+    Parameters
+    ----------
+    results : sequence of LoopReplay
+    bag_paths : sequence of path
+        The bags, named in the heading.
+    limit : int
+        Violations listed per loop; the rest are counted in a ``... and N more`` line.
+    """
+    names = ', '.join(str(path) for path in bag_paths)
+    lines = [f'replay of {names}']
+    total = 0
+    for result in results:
+        status = result.status
+        mati = result.plan.mati_s
+        total += len(result.violations)
+        topics = ', '.join(chan.topic for chan in result.plan.config.channels)
+        lines.append('')
+        lines.append(f'loop {result.name}: MATI {mati:.6g} s ({_provenance(result.plan)})')
+        lines.append(f'  topics {topics}; stamp {result.stamp}')
+        extras = [f'{value} {label}' for value, label in (
+            (status.duplicates, 'duplicate(s)'), (status.late, 'late'),
+            (status.zero_stamps, 'zero stamp(s)'), (result.malformed, 'malformed'),
+            (status.resets, 'clock reset(s)'), (status.order_errors, 'order error(s)'))
+            if value]
+        lines.append(f'  messages {result.messages}, transmissions {status.transmissions}'
+                     + (f' ({", ".join(extras)})' if extras else ''))
+        ratio = '' if status.worst_ratio is None else f' = {status.worst_ratio:.3g} x MATI'
+        lines.append(f'  interval max {_fmt_s(status.max_interval_ns)} s{ratio}, '
+                     f'p99 {_fmt_s(status.p99_interval_ns)} s, '
+                     f'mean {_fmt_s(status.mean_interval_ns)} s')
+        lines.append(f'  warnings {status.warnings} (interval >= {_fmt_s(status.warn_ns)} s = '
+                     f'{result.plan.config.warn_ratio:g} x MATI)')
+        if result.recorded_violations:
+            lines.append(f'  the bags record {result.recorded_violations} violation(s) '
+                         'reported live (mati_violation records)')
+        if not result.violations:
+            lines.append('  violations 0: OK')
+            continue
+        lines.append(f'  violations {len(result.violations)}: VIOLATED')
+        rows = [('stamp [s]', 'interval [s]', 'x MATI', 'topic', 'after')]
+        for violation in result.violations[:limit]:
+            rows.append((_fmt_stamp(violation.stamp_ns), _fmt_interval(violation.interval_ns),
+                         f'{violation.interval_ns / result.mati_ns:.3f}', violation.topic,
+                         violation.prev_topic))
+        widths = [max(len(row[col]) for row in rows) for col in range(len(rows[0]))]
+        for row in rows:
+            lines.append('    ' + '  '.join(cell.ljust(width) for cell, width
+                                            in zip(row, widths, strict=True)).rstrip())
+        if len(result.violations) > limit:
+            lines.append(f'    ... and {len(result.violations) - limit} more')
+    bad = sum(1 for result in results if result.violations)
+    lines.append('')
+    if total:
+        lines.append(f'verdict: {total} violation(s) of the MATI in {bad} of {len(results)} '
+                     'loop(s)')
+    else:
+        lines.append(f'verdict: no violation of the MATI in {len(results)} loop(s)')
+    return '\n'.join(lines)
+
+
+def report_json(results: Sequence[LoopReplay],
+                bag_paths: Sequence[str | os.PathLike]) -> dict[str, object]:
+    """Return the ``--json`` document: ``{"loops": [...], ...}``."""
+    return {'loops': [result.as_dict() for result in results],
+            'bags': [str(path) for path in bag_paths],
+            'violations': sum(len(result.violations) for result in results)}
+
+
+def _json_safe(value):
+    """NaN and infinities are not JSON: None instead."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {key: _json_safe(item) for key, item in value.items()}
+    if isinstance(value, list):
+        return [_json_safe(item) for item in value]
+    return value
+
+
+def _check_plot_format(path: Path) -> str:
+    import matplotlib
+    matplotlib.use('Agg')
+    from matplotlib.figure import Figure
+
+    kind = path.suffix.lstrip('.').lower() or 'png'
+    supported = Figure().canvas.get_supported_filetypes()
+    if kind not in supported:
+        raise ConfigError(f'--plot {path}: unknown image type {kind!r} (use one of '
+                          f'{", ".join(sorted(supported))})')
+    return kind
+
+
+def _envelope(x: np.ndarray, y: np.ndarray, points: int) -> tuple[np.ndarray, ...]:
+    """Per bin of consecutive samples: first x, min y and max y (the worst stays visible)."""
+    bins = np.linspace(0, x.size, points + 1).astype(np.int64)
+    starts = bins[:-1][np.diff(bins) > 0]
+    return x[starts], np.minimum.reduceat(y, starts), np.maximum.reduceat(y, starts)
+
+
+def plot_replay(results: Sequence[LoopReplay], path: str | os.PathLike) -> Path:
+    """Draw per loop the interval timeline against the MATI and warn lines, and a histogram.
+
+    The file is written under a temporary name and renamed when complete.
+
+    Returns
+    -------
+    Path
+        The image file.
+    """
+    import matplotlib
+    matplotlib.use('Agg')
+    from matplotlib.figure import Figure
+
+    target = Path(path)
+    kind = _check_plot_format(target)
+    rows = max(1, len(results))
+    fig = Figure(figsize=(11, 3.4 * rows))
+    axes = fig.subplots(rows, 2, squeeze=False, gridspec_kw={'width_ratios': (3, 1)})
+    for (timeline, histogram), result in zip(axes, results, strict=False):
+        mati_s = result.mati_ns / NS_PER_S
+        warn_s = result.status.warn_ns / NS_PER_S
+        steps = np.diff(result.timeline_ns)
+        keep = steps > 0
+        intervals = steps[keep] / NS_PER_S
+        # Time on the loop's own line: after a clock reset the sequence goes on where it was.
+        elapsed = np.cumsum(steps[keep]) / NS_PER_S
+        if intervals.size > _PLOT_POINTS:
+            x, low, high = _envelope(elapsed, intervals, _PLOT_POINTS // 4)
+            timeline.fill_between(x, low, high, step='post', color='tab:blue', alpha=0.35,
+                                  lw=0, label='min-max per bin')
+            timeline.plot(x, high, drawstyle='steps-post', color='tab:blue', lw=0.6)
+        elif intervals.size:
+            timeline.plot(elapsed, intervals, '.-', color='tab:blue', ms=2, lw=0.5,
+                          label='interval')
+        over = intervals > result.mati_ns / NS_PER_S
+        if over.any():
+            timeline.plot(elapsed[over], intervals[over], 'x', color='tab:red', ms=6,
+                          label=f'{int(over.sum())} violation(s)')
+        timeline.axhline(mati_s, color='tab:red', lw=1.2, label=f'MATI {mati_s:.4g} s')
+        timeline.axhline(warn_s, color='tab:orange', lw=1, ls='--',
+                         label=f'warn {warn_s:.4g} s')
+        exact = '' if result.timeline_exact else ' (reorder window: sorted stamps)'
+        timeline.set_title(f'{result.name}: transmission intervals{exact}', fontsize=10)
+        timeline.set_xlabel('time since the first transmission [s]')
+        timeline.set_ylabel('interval [s]')
+        timeline.grid(alpha=0.3)
+        top = max(float(intervals.max()) if intervals.size else 0.0, mati_s)
+        timeline.set_ylim(0.0, top * 1.3)  # room for the legend above the data
+        timeline.legend(fontsize=7, loc='upper right', ncol=4)
+        if intervals.size:
+            histogram.hist(intervals, bins=np.linspace(0.0, top * 1.05, 60),
+                           color='tab:blue', orientation='horizontal', log=True)
+            histogram.set_xlim(left=0.5)
+        histogram.axhline(mati_s, color='tab:red', lw=1.2)
+        histogram.axhline(warn_s, color='tab:orange', lw=1, ls='--')
+        histogram.set_xlabel('count')
+        histogram.set_title('histogram', fontsize=10)
+        histogram.grid(alpha=0.3)
+        histogram.sharey(timeline)
+    fig.tight_layout()
+    target.parent.mkdir(parents=True, exist_ok=True)
+    temp = target.with_name(f'.{target.name}.part')
+    try:
+        fig.savefig(temp, format=kind, dpi=110)
+        os.replace(temp, target)
+    except OSError as exc:
+        temp.unlink(missing_ok=True)
+        raise ConfigError(f'--plot {target}: cannot write: {exc.strerror or exc}') from None
+    return target
+
+
+# --------------------------------------------------------------------------------------------
+# Command line
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Arguments of ``mati replay``."""
+    parser.add_argument('bags', type=Path, nargs='+', metavar='BAG',
+                        help='.mcap file or rosbag2 directory; several are read in order as '
+                             'one stream')
+    parser.add_argument('--config', type=Path, required=True, metavar='LOOPS.yaml',
+                        help='loop config (the one the node uses)')
+    parser.add_argument('--json', action='store_true',
+                        help='print one JSON document on stdout instead of the table')
+    parser.add_argument('--plot', type=Path, metavar='FILE.png',
+                        help='draw the interval timeline and a histogram per loop')
+    parser.add_argument('--stamp', choices=STAMP_SOURCES,
+                        help="transmission time: the header stamp or the receive (log) time "
+                             "(default: each channel's stamp in the config)")
+    parser.add_argument('--no-cache', action='store_true',
+                        help='neither read nor write the certificate cache')
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run ``mati replay``; return 0 (no violation), 1 (violations) or raise MatiError."""
+    from mati_monitor.progress import Progress
+
+    if args.plot is not None:
+        _check_plot_format(args.plot)  # before the work, not after it
+    loops = load_loops(args.config)
+    plans = [plan_loop(loop, use_cache=not args.no_cache) for loop in loops]
+    bar: Progress | None = None
+
+    def progress(done: int, total: int, label: str) -> None:
+        nonlocal bar
+        if total < _PROGRESS_MIN:
+            return
+        if bar is None:
+            bar = Progress(total, label=label)
+        bar.update(done, label=label)
+
+    try:
+        results = replay_bags(args.bags, loops, stamp=args.stamp, plans=plans,
+                              progress=progress)
+    finally:
+        if bar is not None:
+            bar.close()
+    if args.plot is not None:
+        plot_replay(results, args.plot)
+    if args.json:
+        json.dump(_json_safe(report_json(results, args.bags)), sys.stdout, indent=1)
+        sys.stdout.write('\n')
+    else:
+        print(format_report(results, args.bags))
+        if args.plot is not None:
+            print(f'plot written to {args.plot}')
+    return EXIT_VIOLATIONS if any(result.violations for result in results) else EXIT_OK
