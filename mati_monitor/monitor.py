@@ -1128,10 +1128,9 @@ class LoopMonitor:
         # Keep what is left of the latches, moved onto the new time line.
         clock = max(self._clock, old_newest)
         shift = stamp_ns - clock
-        if self._error_until > clock:
-            self._error_until += shift
-        if self._warn_until > clock:
-            self._warn_until += shift
+        # Expired latches are dropped: moved by the jump they would come alive again.
+        self._error_until = self._error_until + shift if self._error_until > clock else _NEVER
+        self._warn_until = self._warn_until + shift if self._warn_until > clock else _NEVER
         if clock - old_newest > self._mati:
             # A silence was in progress when the clock jumped: hold ERROR from here.
             self._error_until = max(self._error_until, stamp_ns + self._hold)

@@ -418,6 +418,24 @@ def test_reset_threshold_boundary_and_latch_carried_over():
         LevelChange('loop', Level.ERROR, Level.OK, back + HOLD),)
 
 
+def test_reset_drops_an_expired_latch():
+    # An ERROR hold that ended before the clock jumped back must not come alive again on the
+    # new time line (a bag looping, a simulation restart).
+    mon = _monitor()
+    mon.observe(T0, 0, T0)
+    mon.observe(T0 + 2 * MATI, 0, T0 + 2 * MATI)           # violation, ERROR for HOLD
+    start = T0 + 2 * MATI
+    _feed(mon, [start + i * 50 * MS for i in range(1, 41)])  # 2 s of traffic: hold over
+    later = start + 40 * 50 * MS
+    assert mon.status(later).level is Level.OK
+    back = T0 - 50 * NS_PER_S
+    events = mon.observe(back, 0, back)
+    assert _kinds(events) == ['TimeReset']
+    _feed(mon, [back + i * 50 * MS for i in range(1, 4)])
+    assert mon.status(back + 150 * MS).level is Level.OK
+    assert mon.status(back + 150 * MS).violations == 1
+
+
 def test_reset_flushes_the_buffer_first():
     mon = _monitor(reorder_window_ns=NS_PER_S)
     _feed(mon, [T0, T0 + 10 * MS, T0 + 20 * MS])
