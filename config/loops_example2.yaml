@@ -1,6 +1,7 @@
 # Loop config for the mati_monitor node and `mati replay`: the paper's Example 2 with TOD.
 # Each plant state is its own network node; the demo's network node publishes each
-# transmission as std_msgs/Header-stamped messages on these topics.
+# transmission as a geometry_msgs/msg/PointStamped (header.stamp = transmission time) on
+# these topics.
 loops:
   - name: example2
     model: example2_tod.yaml        # model file, relative to this file

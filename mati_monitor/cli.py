@@ -204,10 +204,7 @@ _SUBCOMMANDS = (
 
 def _add_module_command(sub, name: str, module_name: str, summary: str) -> None:
     import importlib
-    import importlib.util
 
-    if importlib.util.find_spec(module_name) is None:
-        return  # under construction: not shipped yet
     module = importlib.import_module(module_name)
     parser = sub.add_parser(name, help=summary, description=module.__doc__.split('\n\n')[0])
     module.add_arguments(parser)

@@ -54,6 +54,7 @@ is emitted, and the sequence restarts from that stamp while the statistics conti
 
 import enum
 import heapq
+import time
 from collections import deque
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
@@ -67,7 +68,7 @@ from mati_monitor.quantiles import QuantileSketch
 __all__ = [
     'NS_PER_S', 'Level', 'MonitorSettings', 'ChannelSpec', 'ChannelLike',
     'Violation', 'WarnInterval', 'GapClosed', 'TimeReset', 'OrderError', 'LevelChange', 'Event',
-    'ChannelStatus', 'LoopStatus', 'LoopMonitor',
+    'ChannelStatus', 'LoopStatus', 'LoopMonitor', 'format_stamp',
 ]
 
 NS_PER_S = 1_000_000_000
@@ -409,9 +410,17 @@ def _secs(ns: int | float) -> str:
     return f'{ns / NS_PER_S:.4g}'
 
 
-def _stamp(ns: int) -> str:
-    """Format an absolute stamp in ns as seconds with ms resolution."""
-    return f'{ns / NS_PER_S:.3f}'
+# Stamps from 2001 on are wall-clock time: shown as UTC; smaller ones (sim time) as seconds.
+_EPOCH_LIKE_NS = 1_000_000_000 * NS_PER_S
+
+
+def format_stamp(ns: int) -> str:
+    """Format an absolute stamp in ns: UTC with ms resolution, or seconds for sim time."""
+    if ns >= _EPOCH_LIKE_NS:
+        seconds, rest = divmod(ns, NS_PER_S)
+        text = time.strftime('%Y-%m-%dT%H:%M:%S', time.gmtime(seconds))
+        return f'{text}.{rest // 1_000_000:03d}Z'
+    return f'{ns / NS_PER_S:.3f} s'
 
 
 class LoopMonitor:
@@ -1268,17 +1277,17 @@ class LoopMonitor:
             return text
         if level is Level.ERROR:
             if gap is not None and gap > self._mati:
-                text = (f'ERROR: silence {_secs(gap)} s > {mati} since {_stamp(newest)} s')
+                text = (f'ERROR: silence {_secs(gap)} s > {mati} since {format_stamp(newest)}')
             else:
                 text = self._describe(self._last_error, mati)
             return f'{text}; {self._violations} violation(s) in total'
         if level is Level.WARN:
             if gap is not None and gap >= self._warn:
                 return (f'WARN: silent for {_secs(gap)} s >= {self.settings.warn_ratio:g} '
-                        f'x {mati} since {_stamp(newest)} s')
+                        f'x {mati} since {format_stamp(newest)}')
             event = self._last_warn
             return (f'WARN: interval {_secs(event.interval_ns)} s >= '
-                    f'{self.settings.warn_ratio:g} x {mati} at {_stamp(event.stamp_ns)} s')
+                    f'{self.settings.warn_ratio:g} x {mati} at {format_stamp(event.stamp_ns)}')
         if self._intervals.max is None:
             text = f'OK: no interval yet, {mati}'
         else:
@@ -1290,11 +1299,11 @@ class LoopMonitor:
     @staticmethod
     def _describe(event: Violation | GapClosed | None, mati: str) -> str:
         if isinstance(event, GapClosed):
-            return (f'ERROR: silence > {mati} after {_stamp(event.prev_stamp_ns)} s, ended at '
-                    f'{_stamp(event.stamp_ns)} s after {_secs(event.interval_ns)} s')
+            return (f'ERROR: silence > {mati} after {format_stamp(event.prev_stamp_ns)}, ended at '
+                    f'{format_stamp(event.stamp_ns)} after {_secs(event.interval_ns)} s')
         if isinstance(event, Violation) and event.kind == 'interval':
             return (f'ERROR: interval {_secs(event.interval_ns)} s > {mati} at '
-                    f'{_stamp(event.stamp_ns)} s')
+                    f'{format_stamp(event.stamp_ns)}')
         if isinstance(event, Violation):
-            return f'ERROR: silence > {mati} after {_stamp(event.prev_stamp_ns)} s'
+            return f'ERROR: silence > {mati} after {format_stamp(event.prev_stamp_ns)}'
         return f'ERROR: {mati} exceeded'

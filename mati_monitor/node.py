@@ -33,7 +33,15 @@ from mati_monitor.cdr import MalformedMessage, header_stamp_ns
 from mati_monitor.diagnostics import status_report
 from mati_monitor.errors import EXIT_OK, EXIT_USAGE, ConfigError, MatiError
 from mati_monitor.loops import load_loops, monitor_for
-from mati_monitor.monitor import NS_PER_S, GapClosed, LevelChange, OrderError, TimeReset, Violation
+from mati_monitor.monitor import (
+    NS_PER_S,
+    GapClosed,
+    LevelChange,
+    OrderError,
+    TimeReset,
+    Violation,
+    format_stamp,
+)
 from mati_monitor.plan import plan_loop
 
 __all__ = ['MatiMonitorNode', 'main', 'message_class', 'offered_qos_yaml']
@@ -51,6 +59,8 @@ _LEVEL_BYTES = (DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERR
                 DiagnosticStatus.STALE)
 _DISCOVERY_PERIOD_S = 0.5
 _MIN_TIMER_NS = 100_000
+# A watchdog that wakes this long after its deadline first lets queued messages in.
+_STALL_NS = 5_000_000
 # At most one violation log line per loop and second; the first is always shown.
 _LOG_THROTTLE_NS = NS_PER_S
 
@@ -122,6 +132,7 @@ class _Loop:
         self.recording_error_logged = False
         self.malformed = 0
         self.pending: dict[int, str] = {}     # channel index -> topic still to subscribe
+        self.deferred = False
         self.last_log_ns = -_LOG_THROTTLE_NS
         self.suppressed = 0
 
@@ -320,6 +331,16 @@ class MatiMonitorNode(Node):
         # call per message). New messages only move the deadline later, so a timer armed for
         # the previous deadline fires early, never late: it then re-arms for the current one.
         now = self._now_ns(loop)
+        deadline = loop.monitor.deadline_ns()
+        if deadline is not None and now - deadline > _STALL_NS and not loop.deferred:
+            # Woken well past the deadline: the process stalled, and the message that closed
+            # the gap in time may be queued behind this timer (the executor runs ready timers
+            # before ready subscriptions). Let those run first, then decide.
+            loop.deferred = True
+            loop.timer.timer_period_ns = _MIN_TIMER_NS
+            loop.timer.reset()
+            return
+        loop.deferred = False
         events = loop.monitor.check_deadline(now, time.time_ns())
         if events:
             self._handle(loop, events)
@@ -371,7 +392,7 @@ class MatiMonitorNode(Node):
         self.get_logger().warning(
             f'MATI violated on loop {loop.plan.config.name}: {what} '
             f'{event.interval_ns / NS_PER_S:.4g} s > MATI {event.mati_ns / NS_PER_S:.4g} s '
-            f'{between} (stamp {event.prev_stamp_ns / NS_PER_S:.3f} s){more}')
+            f'{between} (last transmission {format_stamp(event.prev_stamp_ns)}){more}')
 
     # ------------------------------------------------------------------ status
 
@@ -413,6 +434,13 @@ class MatiMonitorNode(Node):
 
     # ------------------------------------------------------------------ shutdown
 
+    def _say(self, text: str) -> None:
+        # After SIGINT/SIGTERM rclpy has shut the context down and /rosout is gone.
+        if self.context.ok():
+            self.get_logger().info(text)
+        else:
+            print(f'[INFO] [mati_monitor]: {text}', file=sys.stderr, flush=True)
+
     def close(self) -> None:
         """Finish open evidence files (called on SIGINT/SIGTERM before the node goes)."""
         if self._closed:
@@ -421,7 +449,7 @@ class MatiMonitorNode(Node):
         for loop in self._loops:
             if loop.recorder is not None:
                 for path in loop.recorder.close():
-                    self.get_logger().info(f'evidence written: {path}')
+                    self._say(f'evidence written: {path}')
                 self._check_recorder(loop)
 
 

@@ -182,8 +182,8 @@ def test_missing_config_file(tmp_path):
 
 
 def test_use_sim_time_measures_silence_on_the_clock_topic(running):
-    from rosgraph_msgs.msg import Clock
     from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from rosgraph_msgs.msg import Clock
     _, probe = running(use_sim_time='true')
     clock_pub = probe.node.create_publisher(
         Clock, '/clock', QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
