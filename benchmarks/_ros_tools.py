@@ -22,12 +22,16 @@ def publish(rate: float, seconds: float) -> None:
     time.sleep(0.5)
     msg = PointStamped()
     count = int(rate * seconds)
-    period = 1.0 / rate
+    # Ticks of 1 ms with rate/1000 messages each, slept between: a busy-waiting publisher
+    # would take a whole core of this 2-core machine from the receiver being measured.
+    per_tick = max(1, round(rate / 1000.0))
+    tick = per_tick / rate
     start = time.perf_counter()
     for i in range(count):
-        target = start + i * period
-        while time.perf_counter() < target:
-            pass
+        if i % per_tick == 0:
+            delay = start + (i // per_tick) * tick - time.perf_counter()
+            if delay > 0:
+                time.sleep(delay)
         msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(time.time_ns(), 1_000_000_000)
         pubs[i % 2].publish(msg)
     elapsed = time.perf_counter() - start

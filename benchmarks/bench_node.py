@@ -1,15 +1,17 @@
 """Benchmark of the mati_monitor node: throughput, CPU time and deadline-to-ERROR latency.
 
 For aggregate rates of 1 k and 5 k msgs/s over two topics (PointStamped, reliable
-publisher), it runs one after the other: the monitor node (record off, and record events),
-and a bare rclpy subscriber receiving the same stream (deserialising, as a typical node
-does, and raw). It reports the messages each counted against those sent and the CPU time
-(user + system, from /proc) of each process over the whole run, as a ratio to the bare
-subscriber. Then it measures the latency from a silence deadline (last stamp + MATI) to the
-arrival of the ERROR status at a subscriber, over repeated silences.
+publisher, sent in 1 ms ticks), it runs one after the other: the monitor node (record off;
+record events; record events with a 2 ms reorder window), and a bare rclpy subscriber
+receiving the same stream (deserialising, as a typical node does, and raw). It reports the
+messages each counted against those sent and the CPU time (user + system, from /proc) of
+each process over the whole run, as a ratio to the bare subscriber. Then it measures the
+latency from a silence deadline (last stamp + MATI) to the arrival of the ERROR status at a
+subscriber, over repeated silences.
 
-Run: ``.venv/bin/python benchmarks/bench_node.py [--seconds S] [--trials N]``. Every process
-runs with ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST on its own ROS_DOMAIN_ID.
+Run: ``.venv/bin/python benchmarks/bench_node.py [--seconds S] [--trials N]
+[--latency-only]``. Every process runs with ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST on its
+own ROS_DOMAIN_ID.
 """
 
 import argparse
@@ -121,11 +123,13 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--seconds', type=float, default=10.0)
     parser.add_argument('--trials', type=int, default=40)
+    parser.add_argument('--latency-only', action='store_true',
+                        help='skip the throughput runs')
     args = parser.parse_args()
     domain = 150 + os.getpid() % 50
     with tempfile.TemporaryDirectory() as tmp_name:
         tmp = Path(tmp_name)
-        for rate in (1000.0, 5000.0):
+        for rate in () if args.latency_only else (1000.0, 5000.0):
             results = {kind: run_stream(kind, rate, args.seconds, domain, tmp)
                        for kind in ('bare', 'bare-raw', 'monitor', 'monitor+events',
                                     'monitor+events+window')}
@@ -141,7 +145,8 @@ def main() -> None:
         p99 = lat[min(len(lat) - 1, int(round(0.99 * (len(lat) - 1))))]
         print(f'deadline-to-ERROR latency over {len(lat)} silences: '
               f'p50 {1e3 * statistics.median(lat):.2f} ms, p99 {1e3 * p99:.2f} ms, '
-              f'max {1e3 * lat[-1]:.2f} ms (goal: within 10 ms)')
+              f'max {1e3 * lat[-1]:.2f} ms (goal: within 10 ms); '
+              f'{sum(x > 0.010 for x in lat)} of {len(lat)} above 10 ms')
 
 
 if __name__ == '__main__':

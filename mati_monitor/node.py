@@ -345,6 +345,7 @@ class MatiMonitorNode(Node):
         if events:
             self._handle(loop, events)
         wake = loop.monitor.next_wakeup_ns()
+        now = self._now_ns(loop)  # after the handling, which may have taken milliseconds
         period = loop.plan.mati_ns if wake is None or wake <= now else wake - now
         period = max(period, _MIN_TIMER_NS)
         if loop.timer.timer_period_ns != period:
@@ -352,18 +353,18 @@ class MatiMonitorNode(Node):
             loop.timer.reset()
 
     def _handle(self, loop: _Loop, events) -> None:
+        # The verdict goes out first: logging (to /rosout) and writing the evidence's
+        # pre-window take milliseconds and must not delay the ERROR on /mati_status.
+        if any(isinstance(event, (Violation, LevelChange)) for event in events):
+            self._publish_status()
         name = loop.plan.config.name
-        publish = False
         now = self._now_ns(loop)
         for event in events:
             if isinstance(event, Violation):
-                publish = True  # at once, even when the level was already ERROR
                 self._log_violation(loop, event, now)
                 if loop.recorder is not None:
                     loop.recorder.trigger(event.as_dict(), now_ns=time.time_ns())
                     self._check_recorder(loop)
-            elif isinstance(event, LevelChange):
-                publish = True
             elif isinstance(event, GapClosed):
                 self.get_logger().info(
                     f'loop {name}: silence ended after {event.interval_ns / NS_PER_S:.4g} s '
@@ -377,8 +378,6 @@ class MatiMonitorNode(Node):
                     f'loop {name}: round-robin order broken: node {event.node} sent on '
                     f'{event.channel}, node {event.expected_node} was due',
                     throttle_duration_sec=1.0)
-        if publish:
-            self._publish_status()
 
     def _log_violation(self, loop: _Loop, event: Violation, now: int) -> None:
         if now - loop.last_log_ns < _LOG_THROTTLE_NS:
