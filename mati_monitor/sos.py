@@ -66,6 +66,7 @@ import scipy.sparse
 
 from mati_monitor.bound import mati_bound
 from mati_monitor.errors import ModelError
+from mati_monitor.lmi import L_INFLATION
 from mati_monitor.polynomial import Polynomial, PolynomialLoop
 from mati_monitor.protocol import Protocol
 from mati_monitor.search import KPoint
@@ -499,8 +500,13 @@ class SosProgram:
         return tuple(_mono_text(m, self.loop.states) for m in self._v_monos)
 
     def L(self, k: float) -> float:
-        r""":math:`L_k = (1-k) M_W \|G\|_2 / \underline\alpha_W` of eq. ``eq_h``."""
-        return (1.0 - k) * self.protocol.M_W * self._G_norm / self.protocol.alpha_W
+        r""":math:`L_k = (1-k) M_W \|G\|_2 / \underline\alpha_W` of eq. ``eq_h``, rounded up.
+
+        The float spectral norm is raised by ``L_INFLATION`` (as for the LMI path) so that
+        rounding can only make the reported MATI smaller (eq. ``eq_bound`` decreases in L).
+        """
+        return ((1.0 - k) * self.protocol.M_W * self._G_norm / self.protocol.alpha_W
+                * (1.0 + L_INFLATION))
 
     # -- compile per delta ------------------------------------------------------------------
     def _compile(self, delta: float) -> _Compiled:

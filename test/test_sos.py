@@ -14,6 +14,7 @@ from hypothesis import strategies as st
 
 from mati_monitor.bound import mati_bound
 from mati_monitor.errors import ModelError
+from mati_monitor.lmi import L_INFLATION
 from mati_monitor.polynomial import parse_expression, parse_polynomial_section
 from mati_monitor.protocol import make_protocol
 from mati_monitor.search import search_k
@@ -90,7 +91,9 @@ def test_example1_program_structure(prog1):
     assert prog1.V_monomials == ('x**2', 'x**3', 'x**4')
     assert prog1.G == ((Fraction(2),),)
     # L_k = (1 - k) M_W |G| / alpha_W = 2 (1 - k): the paper's 2 - k_paper with k_paper = 2k.
-    assert prog1.L(0.0) == 2.0 and prog1.L(0.631) == pytest.approx(0.738, abs=1e-12)
+    # L_k is rounded up by L_INFLATION (relative), never down.
+    assert prog1.L(0.0) == 2.0 * (1 + L_INFLATION)
+    assert prog1.L(0.631) == pytest.approx(0.738, abs=1e-12) and prog1.L(0.631) >= 0.738
     problem = prog1.problem(DELTA)
     assert problem.is_dpp()
     prog1.solve(0.3, DELTA)
@@ -101,7 +104,7 @@ def test_example1_program_structure(prog1):
 def test_example1_baseline(prog1):
     point = prog1.solve(0.0, DELTA)
     assert point.status == 'optimal' and point.verified == 'exact' and point.ok
-    assert point.L == 2.0
+    assert point.L == 2.0 * (1 + L_INFLATION)
     # Paper: gamma = 2.151, tau < 0.4762 with V = 0.5 x^4 + 2 x^2.
     assert point.gamma == pytest.approx(2.151, rel=0.01)
     assert point.mati_s == pytest.approx(0.4762, rel=0.005)
@@ -212,7 +215,8 @@ def test_linear_loop_matches_lmi(prog2, k, delta):
     # The SOS gamma is the LMI's up to the program's margin and the verification's inflation.
     assert point.gamma == pytest.approx(gamma_lmi, rel=2e-5)
     assert point.gamma >= gamma_lmi * (1 - 1e-8)
-    assert point.L == pytest.approx((1 - k) * np.linalg.norm(F2, 2), rel=1e-12)
+    norm = (1 - k) * np.linalg.norm(F2, 2)
+    assert point.L == pytest.approx(norm * (1 + L_INFLATION), rel=1e-15) and point.L >= norm
     assert point.mati_s == pytest.approx(mati_bound(gamma_lmi, point.L, TOD2.lam), rel=2e-5)
 
 
@@ -265,7 +269,7 @@ def test_parameter_dependent_jacobian():
                  g=['2*x + e + d*e'])
     prog = SosProgram(loop, SD)
     assert prog.G == ((Fraction(3, 2),),)     # the centre of the box
-    assert prog.L(0.0) == 1.5
+    assert prog.L(0.0) == 1.5 * (1 + L_INFLATION)
     point = prog.solve(0.0, DELTA)
     assert point.verified == 'exact' and point.mati_s > 0.0
     assert point.certificate['grid_check']['violations'] == 0
