@@ -12,7 +12,8 @@ that window join the same file, each as an MCAP metadata record ``mati_violation
 Recording never raises into the caller: a log directory that cannot be written, or a full
 disk, disables recording and leaves the reason in :attr:`EventRecorder.error` for the status
 message. Disk use is bounded by ``max_log_bytes``: after each finished file the oldest
-finished files under ``log_dir`` are deleted first.
+finished evidence files under ``log_dir`` are deleted first (only files named as the
+recorder names them, in their loop's folder: other files in ``log_dir`` are left alone).
 
 No ROS import: messages arrive as bytes and times as integer nanoseconds.
 """
@@ -24,6 +25,7 @@ import time
 from collections import deque
 from collections.abc import Callable, Mapping
 from pathlib import Path
+from stat import S_ISREG
 from typing import Any
 
 from mati_monitor.errors import ConfigError
@@ -62,22 +64,48 @@ def event_file_name(loop: str, now_ns: int) -> str:
     return f'{_utc(now_ns)}_{loop}.mcap'
 
 
+def _own_pattern(folder: str) -> re.Pattern[str]:
+    """File names the recorder of the loop folder ``folder`` writes (see :func:`_own_file`)."""
+    return re.compile(r'\d{8}T\d{6}\.\d{3}Z_' + re.escape(folder)
+                      + r'(?:_all)?(?:_\d+)?\.mcap')
+
+
+def _own_file(path: Path) -> bool:
+    """Whether ``path`` is a finished file an :class:`EventRecorder` wrote.
+
+    Its names are ``<UTC>_<loop>.mcap`` (event file), ``<UTC>_<loop>_<n>.mcap`` (an event
+    file whose name was taken) and ``<UTC>_<loop>_all_<n>.mcap`` (``record: all``), always in
+    the folder ``<loop>``: the loop name in the file must be the folder's.
+    """
+    folder = path.parent.name
+    if not folder or _UNSAFE.search(folder) or folder.strip('.') != folder:
+        return False  # not a folder name the recorder makes
+    return _own_pattern(folder).fullmatch(path.name) is not None
+
+
 def prune_logs(
     log_dir: str | os.PathLike, max_bytes: int, keep: tuple[Path, ...] = (),
 ) -> list[Path]:
-    """Delete the oldest finished ``.mcap`` files under ``log_dir/*/`` beyond ``max_bytes``.
+    """Delete the oldest finished evidence files under ``log_dir/<loop>/`` beyond ``max_bytes``.
 
-    Files being written (``.part``) are neither counted nor touched, nor are the files in
-    ``keep`` (the one just finished). Returns the deleted files.
+    Only files the recorder writes count and go: in a folder ``<loop>``, names
+    ``<UTC>_<loop>.mcap``, ``<UTC>_<loop>_<n>.mcap`` and ``<UTC>_<loop>_all_<n>.mcap``
+    (the loops of all recorders sharing ``log_dir`` share the budget). Anything else, such
+    as a user's own bag (``log_dir/run1/run1_0.mcap``), is neither counted nor touched, nor
+    are files being written (``.part``) or the files in ``keep`` (the one just finished).
+    Returns the deleted files.
     """
     root = Path(log_dir)
     entries = []
     for path in root.glob('*/*.mcap'):
+        if not _own_file(path):
+            continue
         try:
-            stat = path.stat()
+            info = path.stat()
         except OSError:
             continue  # deleted meanwhile (another loop's recorder pruned it)
-        entries.append((stat.st_mtime_ns, path.name, path, stat.st_size))
+        if S_ISREG(info.st_mode):
+            entries.append((info.st_mtime_ns, path.name, path, info.st_size))
     total = sum(entry[3] for entry in entries)
     kept = {Path(p) for p in keep}
     deleted = []
@@ -214,6 +242,8 @@ class EventRecorder:
         status_topic: str = STATUS_TOPIC, max_violations_per_file: int = 1000,
         flush_interval_s: float = 0.2, qos_for: Callable[[str], str | None] | None = None,
     ) -> None:
+        if not os.fspath(log_dir).strip():
+            raise ConfigError('log_dir is empty: give the directory of the evidence files')
         if mode not in RECORD_MODES:
             raise ConfigError(f'record mode {mode!r} is not one of {", ".join(RECORD_MODES)}')
         for name, value in (('pre_trigger_ns', pre_trigger_ns),

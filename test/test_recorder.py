@@ -1,6 +1,7 @@
 """Evidence recorder: ring buffer, event windows, file naming, pruning, failure handling."""
 
 import errno
+import os
 import re
 
 import pytest
@@ -177,6 +178,40 @@ def test_max_log_bytes_prunes_oldest_files_first(tmp_path):
     assert sum(p.stat().st_size for p in files) <= 12_000
     assert prune_logs(tmp_path, 0, keep=(files[-1],)) == files[:-1]
     assert [p.exists() for p in files] == [False] * (len(files) - 1) + [True]
+
+
+def test_pruning_touches_only_the_recorders_own_files(tmp_path):
+    arm = tmp_path / 'arm'
+    arm.mkdir()
+    own = [arm / '20261213T213300.123Z_arm.mcap', arm / '20261213T213301.000Z_arm_1.mcap',
+           arm / '20261213T213302.000Z_arm_all_0.mcap', arm / '20261213T213303.000Z_arm.mcap']
+    # Foreign files: larger and older than every own file, so a size-driven prune of all
+    # *.mcap would take them first.
+    bag = tmp_path / 'run1'
+    bag.mkdir()
+    foreign = [bag / 'run1_0.mcap', arm / 'notes.mcap', arm / '20261213T213300.123Z_leg.mcap',
+               arm / 'x20261213T213300.123Z_arm.mcap', tmp_path / 'top_level.mcap',
+               tmp_path / 'arm.d' / '20261213T213300.123Z_arm.mcap']
+    foreign[-1].parent.mkdir()
+    for number, path in enumerate(foreign):
+        path.write_bytes(b'f' * 100_000)
+        os.utime(path, ns=(10**18 + number, 10**18 + number))
+    for number, path in enumerate(own):
+        path.write_bytes(b'o' * 1000)
+        stamp = 2 * 10**18 + number * 10**9
+        os.utime(path, ns=(stamp, stamp))
+    deleted = prune_logs(tmp_path, 2500)
+    assert deleted == own[:2]  # oldest first, until the own files fit
+    assert [p.exists() for p in own] == [False, False, True, True]
+    assert all(p.exists() and p.stat().st_size == 100_000 for p in foreign)
+    assert prune_logs(tmp_path, 0, keep=(own[3],)) == [own[2]]
+    assert all(p.exists() for p in foreign) and own[3].exists()
+
+
+def test_empty_log_dir_is_refused(tmp_path):
+    for empty in ('', '  '):
+        with pytest.raises(ConfigError, match='log_dir is empty'):
+            EventRecorder('arm', empty)
 
 
 def test_unwritable_log_dir_disables_recording_without_raising(tmp_path):
