@@ -20,7 +20,9 @@ the bag is one violation here as in the node, where it is found by the clock and
 message then only records its length.
 
 Exit codes: 0 without violations, 1 with at least one, 2 for bad input (a missing or corrupt
-bag, a topic of the config that no bag has, a bad config), with one line on stderr.
+bag, a topic of the config that no bag has, a bad config, or a loop with fewer than two
+transmissions in the bags, so that not one interval could be checked), with one line on
+stderr. A loop more than half of whose messages are malformed gets a warning line on stderr.
 """
 
 import argparse
@@ -41,7 +43,8 @@ from mati_monitor.monitor import NS_PER_S, LoopStatus, Violation
 from mati_monitor.plan import LoopPlan, plan_loop
 
 __all__ = ['add_arguments', 'run', 'ReplayViolation', 'LoopReplay', 'replay_bags',
-           'format_report', 'report_json', 'plot_replay', 'TABLE_VIOLATIONS']
+           'format_report', 'report_json', 'plot_replay', 'check_coverage',
+           'TABLE_VIOLATIONS']
 
 #: Violations listed per loop in the table (all of them are in ``--json``).
 TABLE_VIOLATIONS = 20
@@ -391,6 +394,40 @@ def _check_loop(loop: LoopConfig, plan: LoopPlan, source: str, reads: list,
                       timeline_ns=timeline, timeline_exact=exact)
 
 
+def check_coverage(results: Sequence[LoopReplay]) -> list[str]:
+    """Refuse a verdict that checked nothing; return warnings about weak coverage.
+
+    A loop with fewer than two transmissions has no interval that could be checked, so "no
+    violation" would be a pass by default (e.g. every message malformed or zero-stamped).
+
+    Returns
+    -------
+    list of str
+        One line per loop more than half of whose messages were malformed (skipped).
+
+    Raises
+    ------
+    BagError
+        Naming every loop with fewer than two transmissions, with why its messages did not
+        count.
+    """
+    empty, warnings = [], []
+    for result in results:
+        status = result.status
+        total = result.messages + result.malformed
+        if status.transmissions < 2:
+            empty.append(f'loop {result.name}: no interval could be checked: '
+                         f'{status.transmissions} transmissions ({result.malformed} '
+                         f'malformed, {status.zero_stamps} zero stamps) in the bag(s)')
+        elif 2 * result.malformed > total:
+            warnings.append(f'loop {result.name}: {result.malformed} of {total} message(s) '
+                            'malformed (no readable header stamp), skipped; the verdict '
+                            'covers the rest only')
+    if empty:
+        raise BagError('; '.join(empty))
+    return warnings
+
+
 # --------------------------------------------------------------------------------------------
 # Output
 
@@ -640,6 +677,8 @@ def run(args: argparse.Namespace) -> int:
     finally:
         if bar is not None:
             bar.close()
+    for line in check_coverage(results):
+        print(f'mati replay: warning: {line}', file=sys.stderr)
     if args.plot is not None:
         plot_replay(results, args.plot)
     if args.json:

@@ -21,10 +21,11 @@ from rosbags.typesys import Stores, get_typestore
 from std_msgs.msg import Header, String
 
 from mati_monitor.cli import main
+from mati_monitor.loops import load_loops
 from mati_monitor.mcap_io import BagWriter
 from mati_monitor.monitor import NS_PER_S, Violation
 from mati_monitor.recorder import VIOLATION_METADATA, EventRecorder
-from mati_monitor.replay import TABLE_VIOLATIONS, replay_bags
+from mati_monitor.replay import TABLE_VIOLATIONS, _json_safe, replay_bags, report_json
 
 MS = 1_000_000
 BASE = 1_765_000_000 * NS_PER_S + 123_456_789
@@ -182,11 +183,14 @@ def test_json_structure(tmp_path, capsys):
     empty = tmp_path / 'empty.mcap'
     with BagWriter(empty, fsync=False) as writer:
         writer.add_message('/t/x1', 'std_msgs/msg/Header', _cdr('/t/x1', BASE), BASE, BASE)
-    code, out, _ = _replay(capsys, empty, '--config', _config(tmp_path, topics=('/t/x1',)),
-                           '--json')
-    assert code == 0 and 'NaN' not in out
+    config = _config(tmp_path, topics=('/t/x1',))
+    out = json.dumps(_json_safe(report_json(replay_bags([empty], load_loops(config)),
+                                            [empty])), allow_nan=False)
     loop = json.loads(out)['loops'][0]
     assert loop['transmissions'] == 1 and loop['max_interval_s'] is None
+    code, out, err = _replay(capsys, empty, '--config', config, '--json')
+    assert code == 2 and out == ''  # nothing was checked: not a pass
+    assert 'loop lp: no interval could be checked: 1 transmissions' in err
 
 
 def test_many_violations_are_cut_in_the_table_not_in_json(tmp_path, capsys):
@@ -392,6 +396,56 @@ def test_damaged_bytes_anywhere_never_raise_a_traceback(tmp_path):
         except MatiError as exc:  # e.g. the damaged bytes made a malformed config? never
             pytest.fail(f'byte {position}: unexpected {type(exc).__name__}: {exc}')
     assert outcomes['error'] > 10
+
+
+def _write_raw(path, items):
+    """Write (topic, data, log time) messages as they are, malformed ones too."""
+    with BagWriter(path, fsync=False) as writer:
+        for topic, data, log in items:
+            writer.add_message(topic, TYPES[topic], data, log, log)
+    return path
+
+
+def test_a_bag_where_nothing_could_be_checked_is_an_error(tmp_path):
+    config = _config(tmp_path)
+    stamps = [stamp for _, stamp in _plan([30 * MS] * 39)]
+    # Every message malformed: empty or shorter than a header.
+    bad = [(TOPICS[n % 2], b'' if n % 2 else b'\x00\x01\x00\x00\x01', stamp)
+           for n, stamp in enumerate(stamps)]
+    result = _cli(_write_raw(tmp_path / 'bad.mcap', bad), '--config', config)
+    assert result.returncode == 2 and result.stdout == ''
+    assert result.stderr == ('mati replay: error: loop lp: no interval could be checked: '
+                             '0 transmissions (40 malformed, 0 zero stamps) in the bag(s)\n')
+    # Every stamp zero.
+    zero = [(topic, _cdr(topic, 0), stamp + LATENCY) for topic, stamp in _plan([30 * MS] * 9)]
+    result = _cli(_write_raw(tmp_path / 'zero.mcap', zero), '--config', config)
+    assert result.returncode == 2 and result.stdout == ''
+    assert result.stderr == ('mati replay: error: loop lp: no interval could be checked: '
+                             '0 transmissions (0 malformed, 10 zero stamps) in the bag(s)\n')
+    # Two messages give one interval: checked, and a pass.
+    two = _write(tmp_path / 'two.mcap', _plan([30 * MS]))
+    result = _cli(two, '--config', config)
+    assert result.returncode == 0 and result.stderr == ''
+
+
+def test_mostly_malformed_messages_warn_but_still_run(tmp_path):
+    config = _config(tmp_path)
+    plan = _plan([30 * MS] * 20 + [150 * MS] + [30 * MS] * 9)
+    good = [(topic, _cdr(topic, stamp), stamp + LATENCY) for topic, stamp in plan]
+    # 31 good messages and 40 malformed ones between them: more than half malformed.
+    items = good + [(TOPICS[n % 2], b'', plan[-1][1] + LATENCY + n) for n in range(40)]
+    items.sort(key=lambda item: item[2])
+    result = _cli(_write_raw(tmp_path / 'mixed.mcap', items), '--config', config)
+    assert result.returncode == 1  # the violation among the good messages is found
+    assert result.stderr == ('mati replay: warning: loop lp: 40 of 71 message(s) malformed '
+                             '(no readable header stamp), skipped; the verdict covers the '
+                             'rest only\n')
+    assert 'violations 1: VIOLATED' in result.stdout
+    # Fewer than half malformed: no warning.
+    result = _cli(_write_raw(tmp_path / 'few.mcap', sorted(good + items[-5:],
+                                                           key=lambda item: item[2])),
+                  '--config', config)
+    assert result.returncode == 1 and result.stderr == ''
 
 
 def test_mixed_stamp_sources_in_one_loop_are_refused(tmp_path, capsys):
