@@ -7,8 +7,8 @@ schemas named ``pkg/msg/Type`` with encoding ``ros2msg`` (text from
 ``offered_qos_profiles`` metadata rosbag2 writes; log time is the receive time, publish time
 the source time, as in rosbag2. A file is written under ``<name>.part`` and renamed when
 finished, in small chunks flushed every ``flush_interval_s``, so a writer killed by SIGKILL
-leaves a ``.part`` file that :func:`recover` turns into a valid MCAP, losing at most the
-last flush interval.
+leaves a ``.part`` file that :func:`recover` (``mati recover FILE``) turns into a valid MCAP,
+losing at most the last flush interval.
 
 Reading (:func:`open_bag`) accepts one ``.mcap`` file or a rosbag2 directory. The records are
 parsed by a small streaming parser instead of the ``mcap`` reader: the record walk verifies
@@ -674,7 +674,7 @@ class _McapFile:
         if bytes(self.mv[size - 8:]) != _MAGIC or self.mv[footer] != _FOOTER:
             self.close()
             raise BagError(f'{path}: MCAP file has no footer (writer killed?); '
-                           'mati_monitor.mcap_io.recover() can salvage it')
+                           f'mati recover {path} can salvage it')
         self.summary_start, _ = struct.unpack_from('<QQ', self.mv, footer + 9)
         self.data_end = footer
         self.schemas: dict[int, _Schema] = {}
@@ -1238,31 +1238,62 @@ class RecoverResult:
     lost_bytes : int
         Bytes at the end of the input that did not form a complete record (0 when the data
         section was complete).
+    damaged_chunks : int
+        Chunks skipped because they did not decompress or failed their CRC, or cut short at
+        a corrupt record inside (their records before it are kept).
     """
 
     messages: int
     path: Path
     lost_bytes: int = 0
+    damaged_chunks: int = 0
+
+
+def _free_name(directory: Path, stem: str) -> Path:
+    """``<stem>_recovered.mcap``, or ``<stem>_recovered_<n>.mcap`` when that is taken."""
+    candidate = directory / f'{stem}_recovered.mcap'
+    number = 1
+    while candidate.exists() or candidate.is_symlink():
+        candidate = directory / f'{stem}_recovered_{number}.mcap'
+        number += 1
+    return candidate
 
 
 def _default_recover_path(path: Path) -> Path:
     if path.name.endswith(PART_SUFFIX):
         final = path.with_name(path.name[:-len(PART_SUFFIX)])
-        if not final.exists():
+        if not final.exists() and not final.is_symlink():
             return final
         stem = final.name
     else:
         stem = path.name
     stem = stem[:-len('.mcap')] if stem.endswith('.mcap') else stem
-    return path.with_name(f'{stem}_recovered.mcap')
+    return _free_name(path.parent, stem)
+
+
+def _check_recover_target(source: Path, target: Path) -> None:
+    """Refuse an output that exists (never overwritten) or whose directory is unusable."""
+    if target.is_dir():
+        raise BagError(f'{target}: is a directory; give the name of the file to write')
+    if target.exists() or target.is_symlink():
+        same = source.exists() and target.exists() and os.path.samefile(source, target)
+        what = 'is the input' if same else 'exists; it is not overwritten, choose another name'
+        raise BagError(f'{target}: {what}')
+    parent = target.parent
+    if not parent.is_dir():
+        raise BagError(f'{target}: directory {parent} does not exist')
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise BagError(f'{target}: directory {parent} is not writable')
 
 
 def recover(path: str | os.PathLike, out: str | os.PathLike | None = None) -> RecoverResult:
     """Rewrite an MCAP file that has no footer (its writer died) into a valid file.
 
     The records are read as a stream from the start; everything up to the first incomplete
-    or corrupt record (a truncated last record, a chunk that does not decompress or fails its
-    CRC) is kept: schemas, channels, messages, metadata and attachments.
+    record (a truncated last record) is kept: schemas, channels, messages, metadata and
+    attachments. A chunk that does not decompress or fails its CRC, inside intact record
+    framing, is skipped and the chunks after it are still recovered
+    (:attr:`RecoverResult.damaged_chunks`). An existing file is never overwritten.
 
     Parameters
     ----------
@@ -1270,12 +1301,21 @@ def recover(path: str | os.PathLike, out: str | os.PathLike | None = None) -> Re
         The damaged file, e.g. ``x.mcap.part`` left by a killed :class:`BagWriter`.
     out : str or Path, optional
         Where to write; by default ``x.mcap`` for ``x.mcap.part`` (if free), otherwise
-        ``x_recovered.mcap`` beside the input. The input is left as it is.
+        ``x_recovered.mcap`` (or ``x_recovered_<n>.mcap``, the first free one) beside the
+        input. The input is left as it is.
+
+    Returns
+    -------
+    RecoverResult
+        With ``messages == 0`` for an intact recording that holds no message (a writer
+        killed before its first message): the output is then a valid empty file.
 
     Raises
     ------
     BagError
-        If the input is missing, not MCAP, or holds no intact record at all.
+        If the input is missing, not MCAP, or holds no intact record at all; if data was lost
+        and not one message could be recovered; if ``out`` exists, is a directory or cannot
+        be written. No output (nor temporary file) is left behind then.
     """
     source = Path(path)
     target = Path(out) if out is not None else _default_recover_path(source)
@@ -1289,6 +1329,7 @@ def recover(path: str | os.PathLike, out: str | os.PathLike | None = None) -> Re
         size = os.fstat(handle.fileno()).st_size
         if size < 8:
             raise BagError(f'{source}: not an MCAP file ({size} bytes)')
+        _check_recover_target(source, target)
         mm = mmap.mmap(handle.fileno(), 0, access=mmap.ACCESS_READ)
     try:
         return _recover(source, target, mm, size)
@@ -1310,8 +1351,9 @@ def _recover(source: Path, target: Path, mm: mmap.mmap, size: int) -> RecoverRes
         # Not BagWriter(target): for x.mcap.part -> x.mcap its temporary file would be the
         # input itself, truncated while it is read.
         staging = target.with_name(f'.{target.name}.recovering')
-        writer = BagWriter(staging, chunk_size=64 * 1024, fsync=True)
+        writer = None
         try:
+            writer = BagWriter(staging, chunk_size=64 * 1024, fsync=True)
             state = _Rewriter(writer)
             file_messages = walk.message_positions()
             # Messages outside chunks and chunks interleave in file order.
@@ -1319,23 +1361,29 @@ def _recover(source: Path, target: Path, mm: mmap.mmap, size: int) -> RecoverRes
                       for opcode, begin, end in walk.records]
             events += [(int(p), 'msg', 0, 0, 0) for p in file_messages]
             events.sort(key=lambda item: item[0])
+            damaged = 0
             for start, kind, opcode, begin, end in events:
                 if kind == 'msg':
                     state.message(arr, mv, start)
-                    continue
-                if opcode == _CHUNK:
-                    if not state.chunk(source, mv, begin, end):
-                        lost = size - start
-                        break
+                elif opcode == _CHUNK:
+                    # The record framing around the chunk is intact (the walk found the
+                    # records after it), so a damaged chunk costs only its own messages.
+                    damaged += not state.chunk(source, mv, begin, end)
                 else:
                     state.record(opcode, mv, begin)
-        except BaseException:
-            writer.abandon()
-            writer.temp_path.unlink(missing_ok=True)
+            if writer.message_count == 0 and (lost or damaged):
+                raise BagError(f'no message could be recovered from {source}')
+            writer.finish()
+            os.replace(staging, target)
+        except BaseException as exc:
+            if writer is not None:
+                writer.abandon()
+                writer.temp_path.unlink(missing_ok=True)
+            staging.unlink(missing_ok=True)
+            if isinstance(exc, OSError) and not isinstance(exc, MatiError):
+                raise BagError(f'{target}: cannot write: {exc.strerror or exc}') from None
             raise
-        writer.finish()
-        os.replace(staging, target)
-        return RecoverResult(writer.message_count, target, lost)
+        return RecoverResult(writer.message_count, target, lost, damaged)
     finally:
         del arr
         mv.release()
@@ -1394,9 +1442,12 @@ class _Rewriter:
         events = [(b - 9, 'rec', op, b) for op, b, _ in inner.records]
         events += [(int(p), 'msg', 0, 0) for p in inner.message_positions()]
         events.sort(key=lambda item: item[0])
-        for start, kind, opcode, inner_begin in events:
-            if kind == 'msg':
-                self.message(chunk, chunk_mv, start)
-            else:
-                self.record(opcode, chunk_mv, inner_begin)
+        try:
+            for start, kind, opcode, inner_begin in events:
+                if kind == 'msg':
+                    self.message(chunk, chunk_mv, start)
+                else:
+                    self.record(opcode, chunk_mv, inner_begin)
+        except (struct.error, ValueError):
+            return False  # a record that does not parse: keep what came before it
         return not inner.truncated

@@ -2,11 +2,22 @@
 
 A recorder killed with SIGKILL (or a power cut) leaves ``<name>.mcap.part`` without summary
 and footer; the normal reader refuses it. This reads every intact record by a stream read,
-drops a truncated last record, and writes a complete file beside it (``<name>.mcap`` for a
-``.part`` file, else ``<name>.recovered.mcap``), leaving the input untouched.
+drops a truncated last record, skips a chunk that does not decompress or fails its CRC (the
+chunks after it are still recovered; the count is reported), and writes a complete file
+beside the input, leaving the input untouched: ``<name>.mcap`` for ``<name>.mcap.part`` when
+that name is free, else ``<name>_recovered.mcap`` (``<name>_recovered_<n>.mcap``, the first
+free one, when that is taken). An existing file is never overwritten: ``-o`` naming one, or a
+directory, is refused.
+
+Exit codes: 0 when a file was written; 2, with one line on stderr and no file left behind,
+when the input is missing or not an MCAP file (no magic, or no intact header record), when
+data was lost and not one message could be recovered from it, or when the output cannot be
+written. An intact recording that holds no message (its writer died before the first one)
+is valid: it is rewritten as an empty file, with a warning line on stderr, and exits 0.
 """
 
 import argparse
+import sys
 from pathlib import Path
 
 from mati_monitor.errors import EXIT_OK
@@ -18,7 +29,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Arguments of ``mati recover``."""
     parser.add_argument('file', type=Path, help='the damaged .mcap (or .mcap.part) file')
     parser.add_argument('-o', '--output', type=Path,
-                        help='where to write the repaired file (default: beside the input)')
+                        help='where to write the repaired file (default: beside the input); '
+                             'must not exist')
 
 
 def run(args: argparse.Namespace) -> int:
@@ -26,6 +38,14 @@ def run(args: argparse.Namespace) -> int:
     from mati_monitor.mcap_io import recover
 
     result = recover(args.file, args.output)
-    lost = f', {result.lost_bytes} trailing byte(s) dropped' if result.lost_bytes else ''
-    print(f'recovered {result.messages} message(s) into {result.path}{lost}')
+    notes = []
+    if result.lost_bytes:
+        notes.append(f'{result.lost_bytes} trailing byte(s) dropped')
+    if result.damaged_chunks:
+        notes.append(f'{result.damaged_chunks} damaged chunk(s) skipped')
+    extra = f', {", ".join(notes)}' if notes else ''
+    print(f'recovered {result.messages} message(s) into {result.path}{extra}')
+    if not result.messages:
+        print(f'mati recover: warning: {args.file} holds no message; {result.path} is an '
+              'empty recording', file=sys.stderr)
     return EXIT_OK

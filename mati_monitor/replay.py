@@ -552,6 +552,22 @@ def _check_plot_format(path: Path) -> str:
     return kind
 
 
+def _check_plot_path(path: Path) -> str:
+    """Check ``--plot`` before the work: a known image type in a directory that exists and
+    is writable, or can be made; return the image type."""
+    kind = _check_plot_format(path)
+    if path.is_dir():
+        raise ConfigError(f'--plot {path}: is a directory; give the image file name')
+    ancestor = path.parent
+    while not ancestor.exists() and ancestor != ancestor.parent:
+        ancestor = ancestor.parent
+    if not ancestor.is_dir():
+        raise ConfigError(f'--plot {path}: {ancestor} is not a directory')
+    if not os.access(ancestor, os.W_OK | os.X_OK):
+        raise ConfigError(f'--plot {path}: directory {ancestor} is not writable')
+    return kind
+
+
 def _envelope(x: np.ndarray, y: np.ndarray, points: int) -> tuple[np.ndarray, ...]:
     """Per bin of consecutive samples: first x, min y and max y (the worst stays visible)."""
     bins = np.linspace(0, x.size, points + 1).astype(np.int64)
@@ -620,13 +636,16 @@ def plot_replay(results: Sequence[LoopReplay], path: str | os.PathLike) -> Path:
         histogram.grid(alpha=0.3)
         histogram.sharey(timeline)
     fig.tight_layout()
-    target.parent.mkdir(parents=True, exist_ok=True)
     temp = target.with_name(f'.{target.name}.part')
     try:
+        target.parent.mkdir(parents=True, exist_ok=True)
         fig.savefig(temp, format=kind, dpi=110)
         os.replace(temp, target)
     except OSError as exc:
-        temp.unlink(missing_ok=True)
+        try:
+            temp.unlink(missing_ok=True)
+        except OSError:
+            pass  # e.g. the directory is not one: there is no temporary file either
         raise ConfigError(f'--plot {target}: cannot write: {exc.strerror or exc}') from None
     return target
 
@@ -658,7 +677,7 @@ def run(args: argparse.Namespace) -> int:
     from mati_monitor.progress import Progress
 
     if args.plot is not None:
-        _check_plot_format(args.plot)  # before the work, not after it
+        _check_plot_path(args.plot)  # before the work, not after it
     loops = load_loops(args.config)
     plans = [plan_loop(loop, use_cache=not args.no_cache) for loop in loops]
     bar: Progress | None = None

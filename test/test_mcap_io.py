@@ -390,7 +390,12 @@ def test_recover_every_truncation_keeps_a_prefix(tmp_path, options):
     for cut in range(200, len(data), max(1, len(data) // 40)):
         cut_path = tmp_path / f'cut_{cut}.mcap.part'
         cut_path.write_bytes(data[:cut])
-        result = recover(cut_path, tmp_path / f'cut_{cut}.mcap')
+        try:
+            result = recover(cut_path, tmp_path / f'cut_{cut}.mcap')
+        except BagError as exc:  # only before the first message is complete
+            assert 'no message could be recovered' in str(exc) and previous <= 0
+            assert not (tmp_path / f'cut_{cut}.mcap').exists()
+            continue
         assert result.messages >= previous  # longer input never recovers fewer messages
         previous = result.messages
         with open_bag(result.path) as bag:
@@ -408,3 +413,109 @@ def test_recover_rejects_non_mcap(tmp_path):
         recover(tmp_path / 'junk.mcap')
     with pytest.raises(BagError, match='no such file'):
         recover(tmp_path / 'absent.mcap')
+
+
+def _recover_cli(capsys, *args):
+    from mati_monitor.cli import main
+
+    code = main(['recover', *map(str, args)])
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def test_recover_refuses_bad_outputs_in_one_line_and_leaves_nothing(tmp_path, capsys):
+    source = _write(tmp_path / 'full.mcap', _sample(20))
+    existing = tmp_path / 'taken.mcap'
+    existing.write_bytes(b'keep me')
+    (tmp_path / 'existing_dir').mkdir()
+    cases = {tmp_path / 'nonexistent' / 'dir' / 'x.mcap': 'directory',
+             tmp_path / 'existing_dir': 'is a directory',
+             existing: 'exists; it is not overwritten',
+             source: 'is the input',
+             tmp_path / 'taken.mcap' / 'x.mcap': 'does not exist'}
+    before = sorted(p.name for p in tmp_path.rglob('*'))
+    for target, reason in cases.items():
+        code, out, err = _recover_cli(capsys, source, '-o', target)
+        assert code == 2 and out == '', target
+        assert err.startswith('mati recover: error: ') and err.count('\n') == 1, err
+        assert reason in err and 'Traceback' not in err, err
+    assert sorted(p.name for p in tmp_path.rglob('*')) == before
+    assert existing.read_bytes() == b'keep me'
+
+
+def test_recover_never_overwrites_by_default(tmp_path):
+    source = _write(tmp_path / 'full.mcap', _sample(20))
+    first, second = recover(source), recover(source)
+    assert (first.path.name, second.path.name) == ('full_recovered.mcap',
+                                                   'full_recovered_1.mcap')
+    part = tmp_path / 'x.mcap.part'
+    part.write_bytes(source.read_bytes())
+    (tmp_path / 'x.mcap').write_bytes(b'an older file')
+    assert recover(part).path.name == 'x_recovered.mcap'
+    assert (tmp_path / 'x.mcap').read_bytes() == b'an older file'
+
+
+def test_recover_cleans_up_its_temporary_files_on_a_write_failure(tmp_path, monkeypatch):
+    import errno
+
+    from mati_monitor import mcap_io
+
+    source = _write(tmp_path / 'full.mcap', _sample(20))
+
+    def full_disk(self):
+        raise OSError(errno.ENOSPC, 'No space left on device')
+
+    monkeypatch.setattr(mcap_io.BagWriter, 'finish', full_disk)
+    with pytest.raises(BagError, match='No space left on device') as error:
+        recover(source, tmp_path / 'out.mcap')
+    assert '\n' not in str(error.value)
+    assert [p.name for p in tmp_path.iterdir()] == ['full.mcap']
+
+
+def test_recover_empty_recording_and_nothing_recoverable(tmp_path, capsys):
+    writer = BagWriter(tmp_path / 'empty.mcap')
+    writer.abandon()  # killed before its first message: magic and header only
+    part = tmp_path / 'empty.mcap.part'
+    code, out, err = _recover_cli(capsys, part)
+    assert code == 0 and 'recovered 0 message(s) into' in out
+    assert err == (f'mati recover: warning: {part} holds no message; '
+                   f'{tmp_path / "empty.mcap"} is an empty recording\n')
+    with open_bag(tmp_path / 'empty.mcap') as bag:
+        assert bag.topics == {}
+    # Data was there but no message survived: an error, and no output.
+    cut = tmp_path / 'cut.mcap.part'
+    data = _write(tmp_path / 'full.mcap', _sample(50), chunk_size=None).read_bytes()
+    first_message = data.index(b'\x05')  # an opcode byte could occur earlier; cut before it
+    cut.write_bytes(data[:first_message + 20])
+    code, out, err = _recover_cli(capsys, cut)
+    assert code == 2 and out == ''
+    assert err == f'mati recover: error: no message could be recovered from {cut}\n'
+    assert not (tmp_path / 'cut.mcap').exists()
+    assert not [p for p in tmp_path.iterdir() if 'recovering' in p.name]
+
+
+def test_recover_skips_a_damaged_chunk_and_keeps_the_later_ones(tmp_path, capsys):
+    messages = _sample(300)
+    path = _write(tmp_path / 'full.mcap', messages, chunk_size=2048)
+    with open(path, 'rb') as stream:
+        chunks = sorted(make_reader(stream).get_summary().chunk_indexes,
+                        key=lambda c: c.chunk_start_offset)
+    assert len(chunks) > 10
+    victim = chunks[len(chunks) // 2]  # messages only (the first chunks hold the schemas)
+    data = bytearray(path.read_bytes())
+    middle = victim.chunk_start_offset + victim.chunk_length // 2
+    data[middle:middle + 16] = b'\xee' * 16
+    footer = data.rindex(b'\x0f')  # no summary, no footer: as left by a killed writer
+    damaged = tmp_path / 'damaged.mcap.part'
+    damaged.write_bytes(bytes(data[:chunks[-1].chunk_start_offset + chunks[-1].chunk_length]))
+    assert footer > chunks[-1].chunk_start_offset
+    result = recover(damaged)
+    assert result.damaged_chunks == 1 and result.lost_bytes == 0
+    expected = [m for m in messages
+                if not victim.message_start_time <= m[3] <= victim.message_end_time]
+    assert 0 < result.messages == len(expected) < len(messages)
+    with open_bag(result.path) as bag:
+        assert [(m.topic, m.data) for m in bag.messages()] == [(m[0], m[2]) for m in expected]
+    result.path.unlink()
+    code, out, _ = _recover_cli(capsys, damaged)
+    assert code == 0 and out.endswith(', 1 damaged chunk(s) skipped\n')

@@ -304,6 +304,29 @@ def test_plot_is_written_under_a_temporary_name(tmp_path, capsys):
     assert code == 2 and 'unknown image type' in err
 
 
+def test_unusable_plot_path_is_refused_before_the_work(tmp_path, capsys, monkeypatch):
+    import mati_monitor.replay as replay_module
+
+    bag = _write(tmp_path / 'run.mcap', _plan(STEPS))
+    blocker = tmp_path / 'a_file'
+    blocker.write_text('not a directory')
+    (tmp_path / 'a_dir').mkdir()
+
+    def no_replay(*args, **kwargs):
+        raise AssertionError('the bags were read before the plot path was checked')
+
+    monkeypatch.setattr(replay_module, 'replay_bags', no_replay)
+    config = _config(tmp_path)
+    before = sorted(p.name for p in tmp_path.rglob('*'))
+    for target, reason in ((blocker / 'x.png', f'{blocker} is not a directory'),
+                           (blocker / 'sub' / 'x.png', f'{blocker} is not a directory'),
+                           (tmp_path / 'a_dir', 'is a directory')):
+        code, out, err = _replay(capsys, bag, '--config', config, '--plot', target)
+        assert code == 2 and out == '' and err.count('\n') == 1, err
+        assert err.startswith(f'mati replay: error: --plot {target}: ') and reason in err
+    assert sorted(p.name for p in tmp_path.rglob('*')) == before
+
+
 def test_replay_reads_the_recorders_evidence_files(tmp_path, capsys):
     # An event file as the node writes it: raw messages around a violation, its metadata.
     recorder = EventRecorder('lp', tmp_path / 'logs', pre_trigger_ns=500 * MS,
