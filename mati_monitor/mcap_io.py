@@ -972,8 +972,9 @@ class Bag:
                 msg_type = schema.name if schema else ''
                 known = topics.get(channel.topic)
                 if known is not None and known.msg_type != msg_type:
+                    unknown = 'an unknown type (no schema)'
                     raise BagError(f'{self.path}: topic {channel.topic} has two types, '
-                                   f'{known.msg_type} and {msg_type}')
+                                   f'{known.msg_type or unknown} and {msg_type or unknown}')
                 if known is None:
                     topics[channel.topic] = TopicInfo(
                         channel.topic, msg_type, channel.message_encoding,
@@ -1196,6 +1197,10 @@ class Bag:
         if info.message_encoding != MESSAGE_ENCODING:
             raise BagError(f'{self.path}: topic {topic} is encoded as '
                            f'{info.message_encoding!r}, not cdr')
+        if not info.msg_type:
+            raise BagError(f'{self.path}: topic {topic} was recorded without a schema, so its '
+                           'type is unknown and no header stamp can be read; use the receive '
+                           'stamp')
         try:
             ok = has_header(info.msg_type, info.definition or None)
         except ConfigError:

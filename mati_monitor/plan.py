@@ -93,7 +93,9 @@ def plan_loop(loop: LoopConfig, use_cache: bool = True,
     ------
     MatiError
         ``ModelError`` for a bad model file, ``CertificationError`` when no MATI can be
-        certified for the delta, ``ConfigError`` when the delta is not in the model.
+        certified for the delta, ``ConfigError`` when the certified MATI is below one
+        nanosecond. Any delta may be asked for, listed in the model's ``certify.delta`` or
+        not: it is certified (or taken from the cache) on demand.
     """
     if loop.mati_s is not None:
         plan = LoopPlan(config=loop, mati_ns=mati_to_ns(loop.mati_s), mati_s=loop.mati_s,

@@ -330,6 +330,12 @@ def test_temporary_name_then_rename(tmp_path):
     with open_bag(tmp_path / 'raw.mcap') as bag:
         assert bag.topics == {'/u': ''}
         assert [m.data for m in bag.messages()] == [b'\x00\x01\x00\x00']
+        with pytest.raises(BagError) as error:
+            bag.stamps(['/u'])
+        assert '()' not in str(error.value)
+        assert 'topic /u was recorded without a schema, so its type is unknown' in str(
+            error.value)
+        assert bag.stamps(['/u'], stamp='receive')['/u'].tolist() == [1]
     assert 'reliability: best_effort' in offered_qos_yaml(reliability='best_effort')
 
 
