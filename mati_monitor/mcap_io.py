@@ -121,6 +121,10 @@ class BagWriter:
         SIGKILL loses.
     qos_yaml : str
         ``offered_qos_profiles`` of every channel, see :func:`offered_qos_yaml`.
+    qos_for : callable, optional
+        ``qos_for(topic)``: the ``offered_qos_profiles`` YAML of the topic's publishers, asked
+        when a topic's channel is registered (the node asks the ROS graph); None, an empty
+        string or an exception gives ``qos_yaml``.
     allow_unknown_types : bool
         Write messages of types whose ``.msg`` file is not installed on a channel without a
         schema (raw bytes kept, not decodable) instead of raising :class:`ConfigError`.
@@ -132,6 +136,7 @@ class BagWriter:
         self, path: str | os.PathLike, *, chunk_size: int | None = 64 * 1024,
         compression: str = 'none', flush_interval_s: float = 0.2,
         qos_yaml: str | None = None, allow_unknown_types: bool = False, fsync: bool = True,
+        qos_for: Callable[[str], str | None] | None = None,
     ) -> None:
         from mcap.writer import CompressionType, Writer
 
@@ -146,6 +151,7 @@ class BagWriter:
         self.path = Path(path)
         self.temp_path = self.path.with_name(self.path.name + PART_SUFFIX)
         self._qos = qos_yaml if qos_yaml is not None else offered_qos_yaml()
+        self._qos_for = qos_for
         self._allow_unknown = allow_unknown_types
         self._fsync = fsync
         self._flush_ns = int(flush_interval_s * 1e9)
@@ -206,6 +212,16 @@ class BagWriter:
             topic=topic, message_encoding=message_encoding, schema_id=schema_id,
             metadata=dict(metadata or {}))
 
+    def _topic_qos(self, topic: str) -> str:
+        if self._qos_for is not None:
+            try:
+                qos = self._qos_for(topic)
+            except Exception:  # noqa: BLE001 - a lookup failure must not stop writing
+                qos = None
+            if qos:
+                return qos
+        return self._qos
+
     def _channel(self, topic: str, msg_type: str) -> int:
         known = self._channels.get(topic)
         if known is not None:
@@ -226,7 +242,7 @@ class BagWriter:
                 schema_id = self.register_schema(name, SCHEMA_ENCODING, text.encode())
             self._schemas[name] = schema_id
         channel_id = self.register_channel(
-            topic, MESSAGE_ENCODING, schema_id, {'offered_qos_profiles': self._qos})
+            topic, MESSAGE_ENCODING, schema_id, {'offered_qos_profiles': self._topic_qos(topic)})
         self._channels[topic] = (channel_id, msg_type, name)
         return channel_id
 
@@ -341,7 +357,7 @@ class SplitWriter:
     on_finish : callable, optional
         Called with the :class:`Path` of each finished file.
     **options
-        Passed to :class:`BagWriter`.
+        Passed to :class:`BagWriter` (e.g. ``qos_for``).
     """
 
     def __init__(

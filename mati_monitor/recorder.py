@@ -29,7 +29,7 @@ from stat import S_ISREG
 from typing import Any
 
 from mati_monitor.errors import ConfigError
-from mati_monitor.mcap_io import PART_SUFFIX, BagWriter
+from mati_monitor.mcap_io import PART_SUFFIX, BagWriter, SplitWriter
 
 __all__ = [
     'EventRecorder', 'RECORD_MODES', 'STATUS_TOPIC', 'STATUS_TYPE', 'VIOLATION_METADATA',
@@ -125,81 +125,6 @@ def prune_logs(
     return deleted
 
 
-def _open_writer(path: Path, qos_for: Callable[[str], str | None] | None = None,
-                 **options: Any) -> BagWriter:
-    """Open a :class:`BagWriter` whose channels carry the QoS the topic's publishers offer.
-
-    ``qos_for(topic)`` returns the ``offered_qos_profiles`` YAML as rosbag2 records it, or
-    None (or raises) when unknown: the channel then gets the writer's default profile. The
-    writer's own ``register_channel`` is wrapped rather than subclassed, so that the module's
-    ``BagWriter`` stays the one seam (tests replace it to simulate a full disk).
-    """
-    writer = BagWriter(path, **options)
-    if qos_for is None:
-        return writer
-    register = writer.register_channel
-
-    def register_channel(topic: str, message_encoding: str, schema_id: int,
-                         metadata: Mapping[str, str] | None = None) -> int:
-        if metadata and 'offered_qos_profiles' in metadata:
-            try:
-                qos = qos_for(topic)
-            except Exception:  # noqa: BLE001 - a lookup failure must not stop recording
-                qos = None
-            if qos:
-                metadata = {**metadata, 'offered_qos_profiles': qos}
-        return register(topic, message_encoding, schema_id, metadata)
-
-    writer.register_channel = register_channel
-    return writer
-
-
-class _Split:
-    """Files ``<prefix>_<n>.mcap`` of about ``max_bytes`` each, like
-    :class:`mati_monitor.mcap_io.SplitWriter` but opened by :func:`_open_writer` (channels
-    carry the offered QoS): a new file starts before a message once the current one holds
-    ``max_bytes``."""
-
-    def __init__(self, directory: Path, prefix: str, max_bytes: int,
-                 on_finish: Callable[[Path], None], **options: Any) -> None:
-        self._directory, self._prefix, self._max_bytes = directory, prefix, max_bytes
-        self._on_finish = on_finish
-        self._options = options
-        self._index = 0
-        self._writer: BagWriter | None = None
-
-    def _current(self) -> BagWriter:
-        writer = self._writer
-        if writer is not None and writer.message_count and writer.bytes_written >= self._max_bytes:
-            self.finish()
-            writer = None
-        if writer is None:
-            path = self._directory / f'{self._prefix}_{self._index}.mcap'
-            writer = self._writer = _open_writer(path, **self._options)
-            self._index += 1
-        return writer
-
-    def add_message(self, *args: Any) -> None:
-        self._current().add_message(*args)
-
-    def add_metadata(self, name: str, data: Mapping[str, Any]) -> None:
-        self._current().add_metadata(name, data)
-
-    def flush(self, *, if_due: bool = False) -> None:
-        if self._writer is not None:
-            self._writer.flush(if_due=if_due)
-
-    def finish(self) -> None:
-        writer, self._writer = self._writer, None
-        if writer is not None:
-            self._on_finish(writer.finish())
-
-    def abandon(self) -> None:
-        writer, self._writer = self._writer, None
-        if writer is not None:
-            writer.abandon()
-
-
 class EventRecorder:
     """Ring buffer and evidence files of one loop.
 
@@ -278,7 +203,7 @@ class EventRecorder:
         self._buffer: deque[tuple[str, str, bytes, int, int]] = deque()
         self._buffer_bytes = 0
         self._writer: BagWriter | None = None
-        self._split: _Split | None = None
+        self._split: SplitWriter | None = None
         self._window_start = 0
         self._window_end = 0
         self._violations = 0
@@ -326,7 +251,7 @@ class EventRecorder:
         self._buffer_bytes = 0
         writer, self._writer = self._writer, None
         split, self._split = self._split, None
-        # Leave what was written as .part: mati_monitor.mcap_io.recover() salvages it.
+        # Leave what was written as .part: `mati recover FILE` salvages it.
         for target in (writer, split):
             if target is not None:
                 try:
@@ -363,9 +288,9 @@ class EventRecorder:
                  pub_ns: int) -> None:
         try:
             if self._split is None:
-                self._split = _Split(
+                self._split = SplitWriter(
                     self.directory, f'{_utc(log_ns)}_{self._name}_all', self._split_bytes,
-                    self._on_finished, **self._writer_options)
+                    on_finish=self._on_finished, **self._writer_options)
             self._split.add_message(topic, msg_type, data, log_ns, pub_ns)
         except Exception as exc:  # noqa: BLE001 - never raise into the hot path
             self._fail(exc)
@@ -393,9 +318,10 @@ class EventRecorder:
             try:
                 if self.mode == 'all':
                     if self._split is None:
-                        self._split = _Split(
+                        self._split = SplitWriter(
                             self.directory, f'{_utc(now_ns)}_{self._name}_all',
-                            self._split_bytes, self._on_finished, **self._writer_options)
+                            self._split_bytes, on_finish=self._on_finished,
+                            **self._writer_options)
                     self._split.add_metadata(VIOLATION_METADATA, record)
                     return
                 if self._writer is not None and now_ns >= self._window_end:
@@ -416,7 +342,7 @@ class EventRecorder:
         while path.exists() or path.with_name(path.name + PART_SUFFIX).exists():
             path = self.directory / f'{name[:-len(".mcap")]}_{number}.mcap'
             number += 1
-        writer = _open_writer(path, **self._writer_options)
+        writer = BagWriter(path, **self._writer_options)
         self._writer = writer
         self._window_start = now_ns
         self._window_end = now_ns

@@ -525,3 +525,22 @@ def test_recover_skips_a_damaged_chunk_and_keeps_the_later_ones(tmp_path, capsys
     result.path.unlink()
     code, out, _ = _recover_cli(capsys, damaged)
     assert code == 0 and out.endswith(', 1 damaged chunk(s) skipped\n')
+
+
+def test_qos_for_gives_each_channel_its_publishers_profile(tmp_path):
+    offered = offered_qos_yaml(reliability='best_effort', depth=5)
+
+    def qos_for(topic):
+        if topic == '/broken':
+            raise RuntimeError('graph lookup failed')
+        return offered if topic == '/known' else None
+
+    data = serialize_message(_header(BASE_NS))
+    with SplitWriter(tmp_path, 'run', 10**6, qos_for=qos_for) as split:
+        for topic in ('/known', '/unknown', '/broken'):
+            split.add_message(topic, 'std_msgs/msg/Header', data, BASE_NS, BASE_NS)
+    with open_bag(tmp_path / 'run_0.mcap') as bag:
+        qos = {topic: bag.topic_info(topic).metadata['offered_qos_profiles']
+               for topic in bag.topics}
+    assert qos == {'/known': offered, '/unknown': offered_qos_yaml(),
+                   '/broken': offered_qos_yaml()}
