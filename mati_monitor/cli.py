@@ -20,7 +20,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from mati_monitor.errors import EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE, MatiError
+from mati_monitor.errors import EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE, ConfigError, MatiError
 
 __all__ = ['build_parser', 'main']
 
@@ -126,11 +126,17 @@ def _plot_certify(cert, path: Path) -> None:
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + '.part.png')
-    fig.savefig(tmp, dpi=120)
-    plt.close(fig)
-    tmp.replace(path)
+    tmp = path.with_name(path.name + '.part' + (path.suffix or '.png'))
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fig.savefig(tmp, dpi=120)
+        tmp.replace(path)
+    except OSError as exc:
+        tmp.unlink(missing_ok=True)
+        reason = exc.strerror or exc
+        raise ConfigError(f'--plot {path}: cannot write the image: {reason}') from None
+    finally:
+        plt.close(fig)
 
 
 def run_certify(args: argparse.Namespace) -> int:
@@ -140,6 +146,9 @@ def run_certify(args: argparse.Namespace) -> int:
     from mati_monitor.progress import Progress
 
     model = load_model(args.model)
+    if args.plot:
+        from mati_monitor.plotfile import check_plot_path
+        check_plot_path(args.plot)
     deltas = tuple(args.delta) if args.delta else model.deltas
     per_delta = int(round(1.0 / args.step)) if args.search == 'grid' else DEFAULT_MAX_SOLVES
     bar = Progress(per_delta * len(deltas), label=f'certify {model.name}')

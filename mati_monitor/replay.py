@@ -41,6 +41,7 @@ from mati_monitor.errors import EXIT_OK, EXIT_VIOLATIONS, BagError, ConfigError,
 from mati_monitor.loops import STAMP_SOURCES, LoopConfig, load_loops, monitor_for
 from mati_monitor.monitor import NS_PER_S, LoopStatus, Violation
 from mati_monitor.plan import LoopPlan, plan_loop
+from mati_monitor.plotfile import check_plot_format, check_plot_path
 
 __all__ = ['add_arguments', 'run', 'ReplayViolation', 'LoopReplay', 'replay_bags',
            'format_report', 'report_json', 'plot_replay', 'check_coverage',
@@ -539,35 +540,6 @@ def _json_safe(value):
     return value
 
 
-def _check_plot_format(path: Path) -> str:
-    import matplotlib
-    matplotlib.use('Agg')
-    from matplotlib.figure import Figure
-
-    kind = path.suffix.lstrip('.').lower() or 'png'
-    supported = Figure().canvas.get_supported_filetypes()
-    if kind not in supported:
-        raise ConfigError(f'--plot {path}: unknown image type {kind!r} (use one of '
-                          f'{", ".join(sorted(supported))})')
-    return kind
-
-
-def _check_plot_path(path: Path) -> str:
-    """Check ``--plot`` before the work: a known image type in a directory that exists and
-    is writable, or can be made; return the image type."""
-    kind = _check_plot_format(path)
-    if path.is_dir():
-        raise ConfigError(f'--plot {path}: is a directory; give the image file name')
-    ancestor = path.parent
-    while not ancestor.exists() and ancestor != ancestor.parent:
-        ancestor = ancestor.parent
-    if not ancestor.is_dir():
-        raise ConfigError(f'--plot {path}: {ancestor} is not a directory')
-    if not os.access(ancestor, os.W_OK | os.X_OK):
-        raise ConfigError(f'--plot {path}: directory {ancestor} is not writable')
-    return kind
-
-
 def _envelope(x: np.ndarray, y: np.ndarray, points: int) -> tuple[np.ndarray, ...]:
     """Per bin of consecutive samples: first x, min y and max y (the worst stays visible)."""
     bins = np.linspace(0, x.size, points + 1).astype(np.int64)
@@ -590,7 +562,7 @@ def plot_replay(results: Sequence[LoopReplay], path: str | os.PathLike) -> Path:
     from matplotlib.figure import Figure
 
     target = Path(path)
-    kind = _check_plot_format(target)
+    kind = check_plot_format(target)
     rows = max(1, len(results))
     fig = Figure(figsize=(11, 3.4 * rows))
     axes = fig.subplots(rows, 2, squeeze=False, gridspec_kw={'width_ratios': (3, 1)})
@@ -677,7 +649,7 @@ def run(args: argparse.Namespace) -> int:
     from mati_monitor.progress import Progress
 
     if args.plot is not None:
-        _check_plot_path(args.plot)  # before the work, not after it
+        check_plot_path(args.plot)  # before the work, not after it
     loops = load_loops(args.config)
     plans = [plan_loop(loop, use_cache=not args.no_cache) for loop in loops]
     bar: Progress | None = None

@@ -125,3 +125,15 @@ def test_infeasible_lmi(config_dir):
     assert proc.returncode == EXIT_USAGE
     assert 'no MATI can be certified for delta=100000' in proc.stderr
     assert 'Traceback' not in proc.stderr
+
+
+def test_bad_plot_path_is_refused_before_the_work(config_dir, tmp_path):
+    blocker = tmp_path / 'file'
+    blocker.write_text('not a directory')
+    for bad, match in ((blocker / 'tau.png', 'is not a directory'),
+                       (tmp_path, 'is a directory'),
+                       (tmp_path / 'tau.bogus', 'unknown image type')):
+        proc = run_cli('certify', config_dir / 'example2_tod.yaml', '--plot', bad)
+        assert proc.returncode == EXIT_USAGE, proc.stderr
+        assert match in proc.stderr and 'Traceback' not in proc.stderr
+        assert proc.stdout == ''
