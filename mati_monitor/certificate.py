@@ -62,9 +62,10 @@ class DeltaResult:
 
     @property
     def verified(self) -> str:
-        """The weaker verification of the two reported points."""
+        """The weaker verification of the reported points (a baseline without a checked
+        certificate is reported as none, not as a MATI, and does not count)."""
         levels = [self.improved.verified]
-        if self.baseline is not None:
+        if self.baseline is not None and self.baseline.ok:
             levels.append(self.baseline.verified)
         return weakest_verification(*levels)
 
@@ -179,6 +180,8 @@ class Certificate:
             raise ConfigError(f'{source}: certificate format version '
                               f'{data.get("format_version")!r} is not {FORMAT_VERSION}')
         try:
+            if any(r['improved'] is None for r in data['results']):
+                raise ValueError('a result without an improved point')
             results = tuple(
                 DeltaResult(delta=float(r['delta']), baseline=_point_from_json(r['baseline']),
                             improved=_point_from_json(r['improved']), solves=int(r['solves']),
@@ -196,8 +199,20 @@ class Certificate:
             raise ConfigError(f'{source}: malformed certificate ({exc})') from None
 
     def save(self, path: str | Path) -> Path:
-        """Write the certificate as JSON under a temporary name, then rename it."""
+        """Write the certificate as JSON under a temporary name, then rename it.
+
+        Raises
+        ------
+        ConfigError
+            When the file cannot be written (one line naming it).
+        """
         path = Path(path)
+        try:
+            return self._save(path)
+        except OSError as exc:
+            raise ConfigError(f'cannot write certificate {path}: {exc.strerror or exc}') from None
+
+    def _save(self, path: Path) -> Path:
         path.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(prefix=path.name + '.', suffix='.part', dir=path.parent)
         try:

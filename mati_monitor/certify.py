@@ -145,13 +145,15 @@ def recheck(model: Model, cert: Certificate) -> Certificate:
         improved = _recheck_point(model, r.improved, r.delta)
         baseline = _recheck_point(model, r.baseline, r.delta)
         results.append(replace(r, improved=improved, baseline=baseline))
-    return replace(cert, results=tuple(results))
+    # What describes the loop comes from the model, never from the file.
+    return replace(cert, results=tuple(results), model_name=model.name, kind=model.kind,
+                   protocol=model.protocol.as_dict(), model=_model_record(model))
 
 
 def cache_path(model: Model, method: str, step: float, directory: Path | None = None) -> Path:
     """Where the certificate of a model and search setting is cached."""
     directory = cache_dir() if directory is None else Path(directory)
-    safe = ''.join(c if c.isalnum() or c in '-_' else '_' for c in model.name)
+    safe = ''.join(c if c.isalnum() or c in '-_' else '_' for c in model.name)[:64]
     return directory / f'{safe}-{model.digest[:16]}-{method}-{step:g}.json'
 
 
@@ -172,17 +174,18 @@ def load_or_certify(model: Model, deltas: Sequence[float] | None = None,
     if use_cache and path.exists():
         try:
             cached = recheck(model, Certificate.load(path))
-        except ConfigError:
+        except Exception:  # noqa: BLE001 - any damage to a cache file is a cache miss
             cached = None
         if cached is not None and all(
-                (r := cached.result_for(d)) is not None and r.improved.ok for d in deltas):
+                (r := cached.result_for(d)) is not None and r.improved.ok
+                and (r.baseline is None or r.baseline.ok) for d in deltas):
             picked = tuple(cached.result_for(d) for d in deltas)
             return replace(cached, results=picked, failures=()), 'cache'
     cert = certify(model, deltas, method=method, step=step, progress=progress)
     if use_cache and cert.results:
         try:
             cert.save(path)
-        except OSError:
+        except ConfigError:
             pass  # a read-only cache directory only costs the next start its speed
     return cert, 'computed'
 

@@ -37,10 +37,10 @@ def positive_float(text: str) -> float:
 
 
 def step_float(text: str) -> float:
-    """Argparse type: a grid step in (0, 0.5]."""
+    """Argparse type: a grid step in [1e-6, 0.5] (finer would be a million solves per delta)."""
     value = positive_float(text)
-    if value > 0.5:
-        raise argparse.ArgumentTypeError(f'the step must be in (0, 0.5], found {text!r}')
+    if not 1e-6 <= value <= 0.5:
+        raise argparse.ArgumentTypeError(f'the step must be in [1e-6, 0.5], found {text!r}')
     return value
 
 
@@ -61,7 +61,8 @@ def add_certify_arguments(parser: argparse.ArgumentParser) -> None:
                         help='k search: adaptive (default, <= 60 solves per delta) or the '
                              "paper's uniform grid")
     parser.add_argument('--step', type=step_float, default=1e-3,
-                        help='grid step of k (default 0.001; also the largest k is 1 - step)')
+                        help='grid step of k, 1e-6 to 0.5 (default 0.001; the largest k is '
+                             '1 - step)')
     parser.add_argument('--json', action='store_true',
                         help='print one JSON document on stdout instead of the table')
     parser.add_argument('--plot', type=Path, metavar='FILE.png',

@@ -5,7 +5,10 @@ one line on stderr and exit code 2 (:data:`EXIT_USAGE`). The subclasses also der
 matching built-in so that callers may catch ``ValueError`` or ``OSError`` as usual.
 """
 
+import math
+
 __all__ = [
+    'shown', 'finite_number',
     'EXIT_OK', 'EXIT_VIOLATIONS', 'EXIT_USAGE', 'EXIT_INTERRUPTED',
     'MatiError', 'ModelError', 'ExpressionError', 'ConfigError', 'CertificationError',
     'VerificationError', 'BagError', 'RecorderError',
@@ -19,6 +22,27 @@ EXIT_VIOLATIONS = 1
 EXIT_USAGE = 2
 #: Stopped by SIGINT before the work was done (the shell convention 128 + 2).
 EXIT_INTERRUPTED = 130
+
+
+def shown(value) -> str:
+    """A short ``repr`` of a user's value for a one-line message (never the whole of a huge
+    or deeply nested YAML structure)."""
+    import reprlib
+
+    short = reprlib.Repr()
+    short.maxlevel, short.maxlist, short.maxdict, short.maxstring, short.maxother = 3, 6, 6, 60, 60
+    return short.repr(value)
+
+
+def finite_number(value) -> float | None:
+    """``float(value)`` for an int or float that is finite as a float, else None."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return None
+    try:
+        number = float(value)
+    except OverflowError:  # an int beyond the float range
+        return None
+    return number if math.isfinite(number) else None
 
 
 class MatiError(Exception):

@@ -264,7 +264,7 @@ def prove_exact(ncs: LinearNCS, protocol: Protocol, point: KPoint, delta: float)
     L = Fraction(point.L)
     l_gap = eye_e * (a2 * L * L) - (F.T @ F) * (m2 * (1 - k) ** 2)
     if is_positive_definite_exact(P) and is_positive_definite_exact(neg_lam) \
-            and (ncs.n_e == 0 or is_positive_definite_exact(l_gap)):
+            and (ncs.n_e == 0 or not F.any() or is_positive_definite_exact(l_gap)):
         return replace(point, verified='exact')
     return point
 

@@ -35,7 +35,6 @@ as the decimal written in the file) for the exact proof of :mod:`mati_monitor.lm
 
 import hashlib
 import json
-import math
 from dataclasses import dataclass, field
 from fractions import Fraction
 from pathlib import Path
@@ -43,7 +42,7 @@ from typing import Any
 
 import numpy as np
 
-from mati_monitor.errors import ModelError
+from mati_monitor.errors import ModelError, finite_number, shown
 from mati_monitor.protocol import Protocol, make_protocol
 from mati_monitor.yamlfile import read_yaml
 
@@ -127,9 +126,9 @@ class Model:
 
 def _fraction(value: Any, where: str) -> Fraction:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ModelError(f'{where}: entries must be numbers, found {value!r}')
-    if isinstance(value, float) and not math.isfinite(value):
-        raise ModelError(f'{where}: entries must be finite, found {value!r}')
+        raise ModelError(f'{where}: entries must be numbers, found {shown(value)}')
+    if finite_number(value) is None:
+        raise ModelError(f'{where}: entries must be finite numbers, found {shown(value)}')
     # repr gives the shortest decimal that reads back as this float: what the file says.
     return Fraction(repr(value)) if isinstance(value, float) else Fraction(value)
 
@@ -139,13 +138,13 @@ def _matrix(value: Any, where: str) -> np.ndarray:
     if isinstance(value, (int, float)) and not isinstance(value, bool):
         value = [[value]]
     if not isinstance(value, list) or not value:
-        raise ModelError(f'{where}: expected a matrix as a list of rows, found {value!r}')
+        raise ModelError(f'{where}: expected a matrix as a list of rows, found {shown(value)}')
     if all(not isinstance(v, list) for v in value):
         value = [value]  # a single row written flat
     rows = []
     for i, row in enumerate(value):
         if not isinstance(row, list) or not row:
-            raise ModelError(f'{where}: row {i} is not a non-empty list: {row!r}')
+            raise ModelError(f'{where}: row {i} is not a non-empty list: {shown(row)}')
         rows.append([_fraction(v, where) for v in row])
     width = len(rows[0])
     for i, row in enumerate(rows):
@@ -250,7 +249,14 @@ def ncs_from_plant_controller(plant: dict, controller: dict, networked: str,
     _check_shape(Dc, (n_u, n_y), f'{where}: controller.D')
     if networked not in NETWORKED_CHOICES:
         raise ModelError(f'{where}: network.networked must be one of '
-                         f'{", ".join(NETWORKED_CHOICES)}, found {networked!r}')
+                         f'{", ".join(NETWORKED_CHOICES)}, found {shown(networked)}')
+    if networked == 'both' and any(v != 0 for v in Dc.flat):
+        # With both signals networked, a y-node's transmission moves u = C_c x_c + D_c y_hat,
+        # so e_u jumps by D_c e_y: the protocol's reset (eq. eq_w_jump) no longer holds.
+        raise ModelError(f'{where}: networked: both needs a controller without feedthrough '
+                         '(D = 0): with D != 0 a transmission of y changes u, and the '
+                         "protocol's reset assumption fails; put D into the controller state "
+                         'or network only outputs or inputs')
 
     A = np.block([[Ap + Bp @ Dc @ Cp, Bp @ Cc], [Bc @ Cp, Ac]]) if n_c else Ap + Bp @ Dc @ Cp
     A = np.asarray(A, dtype=object)
@@ -302,7 +308,7 @@ def _nodes(value: Any, n_e: int, where: str) -> tuple[tuple[int, ...], ...]:
         return tuple((i,) for i in range(n_e))
     if not isinstance(value, list) or not value:
         raise ModelError(f'{where}: network.nodes must be an integer or a list of lists of '
-                         f'signal indices, found {value!r}')
+                         f'signal indices, found {shown(value)}')
     seen: list[int] = []
     parts = []
     for part in value:
@@ -311,11 +317,11 @@ def _nodes(value: Any, n_e: int, where: str) -> tuple[tuple[int, ...], ...]:
         if not isinstance(part, list) or not part or not all(
                 isinstance(i, int) and not isinstance(i, bool) for i in part):
             raise ModelError(f'{where}: network.nodes: each node must be a non-empty list of '
-                             f'signal indices, found {part!r}')
+                             f'signal indices, found {shown(part)}')
         parts.append(tuple(part))
         seen.extend(part)
     if sorted(seen) != list(range(n_e)):
-        raise ModelError(f'{where}: network.nodes {value!r} is not a partition of the '
+        raise ModelError(f'{where}: network.nodes {shown(value)} is not a partition of the '
                          f'{n_e} networked signal(s) 0..{n_e - 1}: each index exactly once')
     return tuple(parts)
 
@@ -326,11 +332,11 @@ def _deltas(value: Any, where: str) -> tuple[float, ...]:
         raise ModelError(f'{where}: certify.delta is an empty list')
     out = []
     for v in values:
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) \
-                or v <= 0:
+        number = finite_number(v)
+        if number is None or number <= 0:
             raise ModelError(f'{where}: certify.delta must be a number > 0 or a list of them, '
-                             f'found {v!r}')
-        out.append(float(v))
+                             f'found {shown(v)}')
+        out.append(number)
     return tuple(out)
 
 
@@ -385,7 +391,7 @@ def parse_model(data: Any, source: str = 'model', default_name: str = 'model') -
     data = _mapping(data, where, _TOP_KEYS)
     name = data.get('name', default_name)
     if not isinstance(name, str) or not name.strip():
-        raise ModelError(f'{where}: name must be a non-empty string, found {name!r}')
+        raise ModelError(f'{where}: name must be a non-empty string, found {shown(name)}')
     forms = [key for key in ('plant', 'ncs', 'polynomial') if key in data]
     if len(forms) != 1:
         raise ModelError(f'{where}: give exactly one of plant/controller, ncs or polynomial '

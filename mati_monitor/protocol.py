@@ -17,7 +17,7 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
-from mati_monitor.errors import ModelError
+from mati_monitor.errors import ModelError, finite_number, shown
 
 __all__ = ['Protocol', 'make_protocol', 'PROTOCOL_NAMES']
 
@@ -61,12 +61,10 @@ class Protocol:
 
 
 def _positive(value: Any, what: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ModelError(f'protocol {what} must be a number, found {value!r}')
-    value = float(value)
-    if not math.isfinite(value) or value <= 0.0:
-        raise ModelError(f'protocol {what} must be a finite number > 0, found {value!r}')
-    return value
+    number = finite_number(value)
+    if number is None or number <= 0.0:
+        raise ModelError(f'protocol {what} must be a finite number > 0, found {shown(value)}')
+    return number
 
 
 def make_protocol(spec: Any, nodes: int) -> Protocol:
@@ -93,23 +91,27 @@ def make_protocol(spec: Any, nodes: int) -> Protocol:
         For an unknown name, bad custom constants, or sampled data with more than one node.
     """
     if isinstance(nodes, bool) or not isinstance(nodes, int) or nodes < 1:
-        raise ModelError(f'the number of nodes must be an integer >= 1, found {nodes!r}')
+        raise ModelError(f'the number of nodes must be an integer >= 1, found {shown(nodes)}')
     if isinstance(spec, dict):
-        unknown = sorted(set(spec) - {'lambda', 'M_W', 'alpha_W'})
+        unknown = sorted(str(key) for key in set(spec) - {'lambda', 'M_W', 'alpha_W'})
         if unknown:
             raise ModelError(f'unknown key(s) in custom protocol: {", ".join(unknown)} '
                              '(expected lambda, M_W, alpha_W)')
         missing = [key for key in ('lambda', 'M_W', 'alpha_W') if key not in spec]
         if missing:
             raise ModelError(f'custom protocol lacks {", ".join(missing)}')
-        lam = spec['lambda']
-        if isinstance(lam, bool) or not isinstance(lam, (int, float)) \
-                or not 0.0 <= float(lam) < 1.0:
-            raise ModelError(f'protocol lambda must be a number in [0, 1), found {lam!r}')
-        return Protocol('custom', nodes, float(lam), _positive(spec['M_W'], 'M_W'),
-                        _positive(spec['alpha_W'], 'alpha_W'))
+        lam = finite_number(spec['lambda'])
+        if lam is None or not 0.0 <= lam < 1.0:
+            raise ModelError(f'protocol lambda must be a number in [0, 1), found '
+                             f'{shown(spec["lambda"])}')
+        m_w, alpha_w = _positive(spec['M_W'], 'M_W'), _positive(spec['alpha_W'], 'alpha_W')
+        if alpha_w > m_w:
+            # W(0) = 0 and |dW/de| <= M_W give W <= M_W |e|: alpha_W > M_W is impossible.
+            raise ModelError(f'protocol alpha_W = {alpha_w:g} exceeds M_W = {m_w:g}: no W '
+                             'has both bounds (W(0) = 0 and |dW/de| <= M_W give W <= M_W |e|)')
+        return Protocol('custom', nodes, lam, m_w, alpha_w)
     if not isinstance(spec, str):
-        raise ModelError(f'unknown protocol {spec!r}: expected TOD, RR, sampled-data or a '
+        raise ModelError(f'unknown protocol {shown(spec)}: expected TOD, RR, sampled-data or a '
                          'mapping {lambda, M_W, alpha_W}')
     key = spec.strip().lower().replace('_', '-')
     lam = math.sqrt((nodes - 1) / nodes)
@@ -122,5 +124,5 @@ def make_protocol(spec: Any, nodes: int) -> Protocol:
             raise ModelError(f'protocol sampled-data needs exactly one node, found {nodes}: '
                              'with several nodes use TOD or RR')
         return Protocol('sampled-data', 1, 0.0, 1.0, 1.0)
-    raise ModelError(f'unknown protocol {spec!r}: expected TOD, RR, sampled-data or a mapping '
-                     '{lambda, M_W, alpha_W}')
+    raise ModelError(f'unknown protocol {shown(spec)}: expected TOD, RR, sampled-data or a '
+                     'mapping {lambda, M_W, alpha_W}')

@@ -137,3 +137,14 @@ def test_bad_plot_path_is_refused_before_the_work(config_dir, tmp_path):
         assert proc.returncode == EXIT_USAGE, proc.stderr
         assert match in proc.stderr and 'Traceback' not in proc.stderr
         assert proc.stdout == ''
+
+
+def test_step_and_save_errors(config_dir, tmp_path):
+    proc = run_cli('certify', config_dir / 'example2_tod.yaml', '--step', '1e-13')
+    assert proc.returncode == EXIT_USAGE and 'the step must be in [1e-6, 0.5]' in proc.stderr
+    blocker = tmp_path / 'file'
+    blocker.write_text('x')
+    proc = run_cli('certify', config_dir / 'example2_tod.yaml', '--delta', '0.2',
+                   '--save', blocker / 'c.json')
+    assert proc.returncode == EXIT_USAGE, proc.stderr
+    assert 'cannot write certificate' in proc.stderr and 'Traceback' not in proc.stderr

@@ -119,3 +119,46 @@ def test_certificate_json_round_trip(tmp_path, example2):
     assert rechecked.results[0].improved.mati_s == pytest.approx(
         cert.results[0].improved.mati_s, rel=1e-12)
     assert not list(tmp_path.glob('*.part'))
+
+
+def test_cached_header_comes_from_the_model(example2):
+    model, _ = example2
+    cert = certify(model, [0.2])
+    forged = dataclasses.replace(cert, model_name='other', kind='polynomial',
+                                 protocol=dict(cert.protocol, name='sampled-data', **{
+                                     'lambda': 0.0}))
+    again = recheck(model, forged)
+    assert again.model_name == 'example2' and again.kind == 'linear'
+    assert again.protocol == model.protocol.as_dict()
+
+
+def test_damaged_cache_is_a_cache_miss(example2, tmp_path):
+    import json
+
+    from mati_monitor.certify import cache_path, load_or_certify
+    model, _ = example2
+    cert, origin = load_or_certify(model, (0.2,), directory=tmp_path)
+    assert origin == 'computed'
+    path = cache_path(model, 'adaptive', 1e-3, tmp_path)
+    for damage in ({'P': [[1.0]]}, {'k': float('nan')}, None):
+        data = json.loads(path.read_text())
+        if damage is None:
+            data['results'][0]['improved'] = None
+        else:
+            data['results'][0]['improved']['certificate'].update(damage) \
+                if 'P' in damage else data['results'][0]['improved'].update(damage)
+        path.write_text(json.dumps(data))
+        again, origin = load_or_certify(model, (0.2,), directory=tmp_path)
+        assert origin == 'computed'
+        assert again.results[0].improved.mati_s == pytest.approx(
+            cert.results[0].improved.mati_s, rel=1e-9)
+
+
+def test_F_zero_is_proved_exactly():
+    from mati_monitor.model import parse_model
+    doc = {'ncs': {'A': [[-1.0, 0.0], [0.0, -2.0]], 'E': [[0.5], [0.2]], 'C': [[1.0, 0.5]],
+                   'F': [[0.0]]},
+           'network': {'nodes': 1, 'protocol': 'sampled-data'}, 'certify': {'delta': 0.1}}
+    model = parse_model(doc, 'f0.yaml')
+    result = certify(model).results[0]
+    assert result.improved.L == 0.0 and result.verified == 'exact'

@@ -11,10 +11,10 @@ PLANT = {'A': [[-1.0, 0.5], [0.2, -2.0]], 'B': [[1.0], [0.5]], 'C': [[1.0, 0.3],
 CONTROLLER = {'A': [[-3.0]], 'B': [[0.5, -0.25]], 'C': [[1.5]], 'D': [[-0.4, 0.2]]}
 
 
-def _simulate_rates(networked, x, hats, h=1e-5):
+def _simulate_rates(networked, x, hats, controller, h=1e-5):
     """Finite-difference x' and e' of the sampled loop with the networked values held."""
     Ap, Bp, Cp = (np.array(PLANT[k]) for k in 'ABC')
-    Ac, Bc, Cc, Dc = (np.array(CONTROLLER[k]) for k in 'ABCD')
+    Ac, Bc, Cc, Dc = (np.array(controller[k]) for k in 'ABCD')
     n_p = 2
 
     def signals(state):
@@ -45,11 +45,13 @@ def _simulate_rates(networked, x, hats, h=1e-5):
 
 @pytest.mark.parametrize('networked', ['outputs', 'inputs', 'both'])
 def test_derivation_matches_simulation(networked):
-    ncs, _ = ncs_from_plant_controller(PLANT, CONTROLLER, networked)
+    # With both networked the controller must have no feedthrough (see the next test).
+    controller = dict(CONTROLLER, D=[[0.0, 0.0]]) if networked == 'both' else CONTROLLER
+    ncs, _ = ncs_from_plant_controller(PLANT, controller, networked)
     for _ in range(5):
         x = RNG.normal(size=3)
         hats = {'y': RNG.normal(size=2), 'u': RNG.normal(size=1)}
-        xdot, e, e_dot = _simulate_rates(networked, x, hats)
+        xdot, e, e_dot = _simulate_rates(networked, x, hats, controller)
         np.testing.assert_allclose(ncs.A @ x + ncs.E @ e, xdot, rtol=1e-12, atol=1e-12)
         np.testing.assert_allclose(ncs.C @ x + ncs.F @ e, e_dot, rtol=1e-6, atol=1e-7)
 
@@ -138,3 +140,35 @@ def test_file_errors(tmp_path):
     unsafe.write_text("plant: !!python/object/apply:os.system ['echo hacked']\n")
     with pytest.raises(ModelError, match='unsafe or unknown YAML tag'):
         load_model(unsafe)
+
+
+def test_both_networked_with_feedthrough_is_refused():
+    # A y transmission would move u = C_c x_c + D_c y_hat: the protocol's reset fails.
+    with pytest.raises(ModelError, match='networked: both needs a controller without '
+                                         'feedthrough'):
+        ncs_from_plant_controller(PLANT, CONTROLLER, 'both')
+    dynamic = dict(CONTROLLER, D=[[0.0, 0.0]])
+    ncs, _ = ncs_from_plant_controller(PLANT, dynamic, 'both')
+    assert ncs.n_e == 3
+
+
+@pytest.mark.parametrize('doc, match', [
+    (_with(('plant', 'A'), [[-10 ** 400]]), 'entries must be finite numbers'),
+    (_with(('certify', 'delta'), 10 ** 400), 'delta must be a number > 0'),
+    (_with(('network', 'protocol'), {'lambda': 0.5, 'M_W': 10 ** 400, 'alpha_W': 1}),
+     'M_W must be a finite number'),
+    (_with(('network', 'protocol'), {'lambda': 0.5, 'M_W': 1, 'alpha_W': 2}),
+     'alpha_W = 2 exceeds M_W = 1'),
+    (_with(('network', 'protocol'), {'lambda': 0.5, 'M_W': 1, 'alpha_W': 1, 3: 4}),
+     r'unknown key\(s\) in custom protocol: 3'),
+])
+def test_more_bad_models(doc, match):
+    with pytest.raises(ModelError, match=match):
+        parse_model(doc, 'bad.yaml')
+
+
+def test_messages_stay_short_for_huge_values():
+    nested = [[[[[list(range(10 ** 4))]]]]]
+    with pytest.raises(ModelError) as info:
+        parse_model(_with(('plant', 'A'), nested), 'bad.yaml')
+    assert len(str(info.value)) < 300
