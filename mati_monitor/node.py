@@ -14,6 +14,7 @@ Run it as ``mati_monitor --ros-args -p config:=loops.yaml`` (console script),
 
 import importlib
 import os
+import signal
 import sys
 import time
 from pathlib import Path
@@ -142,11 +143,27 @@ class MatiMonitorNode(Node):
 
     def __init__(self, **kwargs) -> None:
         super().__init__('mati_monitor', **kwargs)
+        self._loops: list[_Loop] = []
+        self._closed = False
+        try:
+            self._setup()
+        except BaseException as exc:
+            # Interrupted (SIGINT during certification) or a bad configuration: finish the
+            # evidence files a recorder may have opened and free the rcl handles, then let
+            # main() decide the exit code.
+            if isinstance(exc, KeyboardInterrupt) or not self.context.ok():
+                _ignore_further_signals()
+            self.close()
+            try:
+                self.destroy_node()
+            except Exception:  # the context may be shut down already
+                pass
+            raise
+
+    def _setup(self) -> None:
         self._declare_parameters()
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
-        self._loops: list[_Loop] = []
         self._mati_subscriptions = []
-        self._closed = False
         config = self.get_parameter('config').value
         if not config:
             raise ConfigError('parameter config is empty: set it to a loop config file, e.g. '
@@ -456,8 +473,26 @@ def _one_line(exc: Exception) -> str:
     return ' '.join(str(exc).split())
 
 
+def _ignore_further_signals() -> None:
+    # Once shutdown has begun, a repeated Ctrl-C (or SIGTERM after SIGINT) must not abort
+    # close() half way: the evidence files would be left unfinished. SIGKILL still works.
+    # SIG_IGN, not a no-op handler: Python resets handlers (not ignored signals) to SIG_DFL
+    # while it finalizes, and a signal then would kill the process.
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        try:
+            signal.signal(signum, signal.SIG_IGN)
+        except (ValueError, OSError):  # not the main thread: nothing to protect
+            pass
+
+
 def main(args=None) -> int:
-    """Run the node until SIGINT/SIGTERM (exit 0); a bad configuration exits 2."""
+    """Run the node until SIGINT/SIGTERM (exit 0); a bad configuration exits 2.
+
+    SIGINT/SIGTERM shut the rclpy context down from a signal handler, at any point of the
+    start-up (certification) or of a callback; the rcl call that runs next then fails
+    (``RCLError``: context is not valid, failed to create timer, failed to publish). Any
+    exception raised once the context is no longer ok is therefore a clean shutdown.
+    """
     rclpy.init(args=args)
     node = None
     code = EXIT_OK
@@ -465,17 +500,31 @@ def main(args=None) -> int:
         node = MatiMonitorNode()
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except (MatiError, ParameterException, NameValidationException) as exc:
-        print(f'mati_monitor: error: {_one_line(exc)}', file=sys.stderr)
-        code = EXIT_USAGE
+        _ignore_further_signals()
+    except Exception as exc:
+        if not rclpy.ok():
+            _ignore_further_signals()  # interrupted by SIGINT/SIGTERM: see above
+        elif isinstance(exc, (MatiError, ParameterException, NameValidationException)):
+            print(f'mati_monitor: error: {_one_line(exc)}', file=sys.stderr)
+            code = EXIT_USAGE
+        else:
+            raise
     finally:
+        _ignore_further_signals()
         if node is not None:
-            node.close()
-            node.destroy_node()
+            _close_node(node)
         rclpy.try_shutdown()
+        _ignore_further_signals()  # try_shutdown restored the handlers of before init
     return code
 
+
+def _close_node(node: 'MatiMonitorNode') -> None:
+    node.close()
+    try:
+        node.destroy_node()
+    except Exception:
+        if rclpy.ok():
+            raise
 
 if __name__ == '__main__':
     sys.exit(main())

@@ -214,3 +214,55 @@ def test_use_sim_time_measures_silence_on_the_clock_topic(running):
         time.sleep(0.02)
     _, msg = probe.wait_status(lambda m: _level(m) == 'ERROR', timeout=5)
     assert values(loop_status(msg, 'lp'))['violations'] == '1'
+
+
+def _flood(probe, stop):
+    # As fast as rclpy publishes: the node is busy in its callbacks when the signal comes.
+    while not stop.is_set():
+        try:
+            probe.publish('/t/x1')
+            probe.publish('/t/x2')
+        except Exception:  # the probe is closing
+            return
+
+
+@pytest.mark.parametrize('run', range(3))
+def test_repeated_sigint_under_load_exits_cleanly(tmp_path, run):
+    import threading
+    domain = next_domain_id()
+    proc = start_node(_config(tmp_path), domain, tmp_path / 'cache', record='events',
+                      log_dir=tmp_path / 'logs', status_period=0.01)
+    probe = Probe(domain, TOPICS)
+    stop = threading.Event()
+    flood = threading.Thread(target=_flood, args=(probe, stop), daemon=True)
+    try:
+        probe.wait_subscribed()
+        flood.start()
+        time.sleep(0.3 + 0.1 * run)
+        for _ in range(3):
+            proc.send_signal(signal.SIGINT)
+            time.sleep(0.005 * run)
+        out = stop_node(proc)
+    finally:
+        stop.set()
+        flood.join(timeout=5)
+        probe.close()
+    assert proc.returncode == 0, out
+    assert 'Traceback' not in out and 'RCLError' not in out, out
+
+
+@pytest.mark.parametrize('delay', [0.6, 0.9, 1.2])  # start-up takes ~1.4 s
+def test_sigint_during_certification_exits_cleanly(tmp_path, config_dir, delay):
+    shutil.copy(config_dir / 'example2_tod.yaml', tmp_path / 'example2_tod.yaml')
+    path = tmp_path / 'cert_loops.yaml'
+    path.write_text('loops:\n  - name: lp\n    model: example2_tod.yaml\n    delta: 0.1\n'
+                    '    channels:\n      - {topic: /t/x1, node: 0, type: std_msgs/msg/Header}\n')
+    proc = start_node(path, next_domain_id(), tmp_path / 'cache', record='off',
+                      use_certificate_cache='false')
+    time.sleep(delay)
+    proc.send_signal(signal.SIGINT)
+    time.sleep(0.01)
+    proc.send_signal(signal.SIGINT)
+    out = stop_node(proc)
+    assert proc.returncode == 0, out
+    assert 'Traceback' not in out, out
