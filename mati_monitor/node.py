@@ -133,6 +133,7 @@ class _Loop:
         self.recording_error_logged = False
         self.malformed = 0
         self.pending: dict[int, str] = {}     # channel index -> topic still to subscribe
+        self.failed: dict[int, str] = {}      # channel index -> why it is not subscribed
         self.deferred = False
         self.last_log_ns = -_LOG_THROTTLE_NS
         self.suppressed = 0
@@ -284,7 +285,7 @@ class MatiMonitorNode(Node):
         cls = message_class(msg_type)
         use_header = chan.stamp == 'header'
         if use_header and not has_header(cls):
-            raise ConfigError(f'loop {loop.plan.config.name}: channel {chan.topic} has type '
+            raise ConfigError(f'loop {loop.plan.config.name}: channel {chan.topic}: type '
                               f'{msg_type} without a header; use stamp: receive')
         full_type = msg_type if msg_type.count('/') == 2 else msg_type.replace('/', '/msg/')
         callback = self._make_callback(loop, index, chan.topic, full_type, use_header)
@@ -309,8 +310,15 @@ class MatiMonitorNode(Node):
                 try:
                     self._subscribe(loop, index, types[0])
                 except ConfigError as exc:
-                    self.get_logger().error(str(exc))
-                    raise
+                    # The type came from the graph, not from the config: a stray publisher
+                    # of a wrong type must not stop the monitoring of the other channels.
+                    # The channel stays unsubscribed; /mati_status tells why.
+                    reason = _one_line(exc)
+                    prefix = f'loop {loop.plan.config.name}: channel {topic}: '
+                    reason = reason.removeprefix(prefix)
+                    loop.failed[index] = reason
+                    self.get_logger().error(f'loop {loop.plan.config.name}: channel {topic} '
+                                            f'not monitored: {reason}')
         if not any(loop.pending for loop in self._loops) and \
                 getattr(self, '_discovery_timer', None) is not None:
             self._discovery_timer.cancel()
@@ -431,6 +439,17 @@ class MatiMonitorNode(Node):
             notes = []
             if loop.pending:
                 notes.append('waiting for the type of ' + ', '.join(loop.pending.values()))
+            topics = loop.plan.config.channels
+            notes.extend(f'channel {topics[index].topic}: {reason}'
+                         for index, reason in loop.failed.items())
+            if status.transmissions:
+                # A channel that stays silent while the others transmit: a wrong topic name,
+                # a QoS mismatch or a dead node.
+                silent = [chan.name for index, chan in enumerate(status.channels)
+                          if chan.messages == 0 and index not in loop.pending
+                          and index not in loop.failed]
+                if silent:
+                    notes.append('no message yet on ' + ', '.join(silent))
             if loop.malformed:
                 notes.append(f'{loop.malformed} malformed message(s) skipped')
             if loop.recorder is not None and loop.recorder.error:

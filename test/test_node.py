@@ -266,3 +266,48 @@ def test_sigint_during_certification_exits_cleanly(tmp_path, config_dir, delay):
     out = stop_node(proc)
     assert proc.returncode == 0, out
     assert 'Traceback' not in out, out
+
+
+def test_discovered_headerless_type_fails_only_that_channel(tmp_path):
+    domain = next_domain_id()
+    proc = start_node(_config(tmp_path, with_types=False), domain, tmp_path / 'cache',
+                      record='off', status_period=0.1)
+    # /t/x2 carries a type without a header although the loop stamps from the header.
+    probe = Probe(domain, {'/t/x1': 'std_msgs/msg/Header', '/t/x2': 'std_msgs/msg/Float64'})
+    try:
+        stray, cls = probe.publishers['/t/x2']
+        deadline = time.time() + 20
+        while probe.publishers['/t/x1'][0].get_subscription_count() == 0:
+            assert time.time() < deadline, 'the node did not subscribe to /t/x1'
+            stray.publish(cls())
+            time.sleep(0.05)
+        for _ in range(10):
+            stray.publish(cls())
+            probe.publish('/t/x1')
+            time.sleep(0.03)
+        _, msg = probe.wait_status(
+            lambda m: loop_status(m, 'lp') is not None
+            and int(values(loop_status(m, 'lp'))['/t/x1/messages']) >= 5
+            and 'channel /t/x2:' in loop_status(m, 'lp').message)
+        status = loop_status(msg, 'lp')
+        assert 'without a header' in status.message
+        assert values(status)['/t/x2/messages'] == '0'
+        assert stray.get_subscription_count() == 0
+        assert 'no message yet' not in status.message  # the failed channel says why instead
+        assert proc.poll() is None  # still monitoring
+    finally:
+        probe.close()
+    out = stop_node(proc)
+    assert proc.returncode == 0, out
+    assert 'Traceback' not in out
+    errors = [line for line in out.splitlines() if '[ERROR]' in line]
+    assert len(errors) == 1 and '/t/x2' in errors[0], out
+
+
+def test_silent_channel_is_named_once_the_loop_transmits(running):
+    _, probe = running()
+    _stream(probe, 10, 0.03, topics=('/t/x1',))
+    _, msg = probe.wait_status(lambda m: loop_status(m, 'lp') is not None
+                               and int(values(loop_status(m, 'lp'))['/t/x1/messages']) >= 5)
+    message = loop_status(msg, 'lp').message
+    assert 'no message yet on /t/x2' in message and '/t/x1' not in message
