@@ -13,6 +13,7 @@ Run it as ``mati_monitor --ros-args -p config:=loops.yaml`` (console script),
 """
 
 import importlib
+import math
 import os
 import signal
 import sys
@@ -163,17 +164,16 @@ class MatiMonitorNode(Node):
 
     def _setup(self) -> None:
         self._declare_parameters()
+        self._params = self._validate_parameters()
+        self._warn_undeclared_overrides()
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._mati_subscriptions = []
-        config = self.get_parameter('config').value
-        if not config:
-            raise ConfigError('parameter config is empty: set it to a loop config file, e.g. '
-                              '--ros-args -p config:=loops.yaml')
+        config = self._params['config']
         self._status_topic = self.get_parameter('status_topic').value
         self._status_pub = self.create_publisher(DiagnosticArray, self._status_topic,
                                                  STATUS_QOS)
         self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', STATUS_QOS)
-        error_hold_ns = round(self.get_parameter('error_hold_s').value * NS_PER_S)
+        error_hold_ns = round(self._params['error_hold_s'] * NS_PER_S)
         use_cache = self.get_parameter('use_certificate_cache').value
         for loop_cfg in load_loops(config):
             stamps = {chan.stamp for chan in loop_cfg.channels}
@@ -196,7 +196,7 @@ class MatiMonitorNode(Node):
             self._discover()
             self._discovery_timer = self.create_timer(_DISCOVERY_PERIOD_S, self._discover,
                                                       clock=self._steady)
-        period = self.get_parameter('status_period').value
+        period = self._params['status_period']
         # Status, discovery and recorder timers run on the steady clock: with use_sim_time a
         # paused bag must not freeze the dashboards. Only the watchdog follows ROS time.
         self._status_timer = self.create_timer(period, self._on_status_timer,
@@ -213,21 +213,86 @@ class MatiMonitorNode(Node):
 
         declare('config', '', 'Loop config file (YAML): loops, their models and channels.')
         declare('status_topic', '/mati_status', 'Topic of the DiagnosticArray verdicts.')
+        # Numbers are dynamically typed: `status_period:=2` (an integer) and
+        # `max_log_bytes:=1e9` (a float) are what users type; _validate_parameters checks them.
         declare('status_period', 1.0, 'Seconds between periodic status messages (also sent '
-                'at once on every change of level).')
-        declare('error_hold_s', 1.0, 'Seconds ERROR (and WARN) stay latched after the event.')
+                'at once on every change of level).', dynamic=True)
+        declare('error_hold_s', 1.0, 'Seconds ERROR (and WARN) stay latched after the event.',
+                dynamic=True)
         declare('log_dir', '~/.ros/mati_monitor', 'Directory of the MCAP evidence files.')
-        declare('pre_trigger_s', 2.0, 'Seconds of messages kept before a violation.')
-        declare('post_trigger_s', 2.0, 'Seconds of messages recorded after a violation.')
+        declare('pre_trigger_s', 2.0, 'Seconds of messages kept before a violation.',
+                dynamic=True)
+        declare('post_trigger_s', 2.0, 'Seconds of messages recorded after a violation.',
+                dynamic=True)
         # Dynamically typed: YAML and --ros-args read a bare `off` as the boolean false.
         declare('record', 'events', "Recording mode: 'events' (files around violations), "
                 "'all' (everything, split by size) or 'off'.", dynamic=True)
         declare('max_log_bytes', 1_000_000_000, 'Disk budget of log_dir; the oldest event '
-                'files are deleted first.')
+                'files are deleted first.', dynamic=True)
         declare('use_certificate_cache', True, 'Reuse a saved certificate whose model digest '
                 'matches (it is checked again on load).')
         if not self.has_parameter('use_sim_time'):
             self.declare_parameter('use_sim_time', False)
+
+    def _validate_parameters(self) -> dict[str, object]:
+        """Check every parameter once, before the (slow) certification.
+
+        Raises
+        ------
+        ConfigError
+            Naming the parameter and its value.
+        """
+        def get(name):
+            return self.get_parameter(name).value
+
+        def number(name, positive: bool) -> float:
+            value = get(name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or \
+                    not math.isfinite(value):
+                raise ConfigError(f'parameter {name} must be a finite number, found {value!r}')
+            if value < 0 or (positive and value == 0):
+                bound = '> 0' if positive else '>= 0'
+                raise ConfigError(f'parameter {name} must be {bound}, found {value!r}')
+            return float(value)
+
+        params: dict[str, object] = {
+            'status_period': number('status_period', positive=True),
+            'error_hold_s': number('error_hold_s', positive=False),
+            'pre_trigger_s': number('pre_trigger_s', positive=False),
+            'post_trigger_s': number('post_trigger_s', positive=False),
+            'max_log_bytes': int(number('max_log_bytes', positive=True)),
+        }
+        if params['max_log_bytes'] <= 0:
+            raise ConfigError('parameter max_log_bytes must be >= 1 (bytes), found '
+                              f"{get('max_log_bytes')!r}")
+        mode = get('record')
+        if mode is False:  # YAML and --ros-args read a bare `off` as false
+            mode = 'off'
+        if mode not in ('events', 'all', 'off'):
+            raise ConfigError(f"parameter record must be 'events', 'all' or 'off', found "
+                              f'{mode!r}')
+        params['record'] = mode
+        for name in ('config', 'log_dir', 'status_topic'):
+            value = get(name)
+            if not isinstance(value, str):
+                raise ConfigError(f'parameter {name} must be a string, found {value!r}')
+            params[name] = value.strip()
+        if not params['config']:
+            raise ConfigError(f"parameter config is empty ({get('config')!r}): set it to a "
+                              'loop config file, e.g. --ros-args -p config:=loops.yaml')
+        if mode != 'off' and not params['log_dir']:
+            raise ConfigError(f"parameter log_dir is empty ({get('log_dir')!r}) with record "
+                              f'{mode!r}: set a directory or record:=off')
+        return params
+
+    def _warn_undeclared_overrides(self) -> None:
+        # A misspelt `-p staus_period:=2` would otherwise be dropped without a word.
+        overrides = getattr(self, '_parameter_overrides', None) or {}
+        unknown = sorted(name for name in overrides
+                         if not self.has_parameter(name) and not name.startswith('qos_overrides.'))
+        if unknown:
+            self.get_logger().warning('ignoring parameter(s) the node does not have: '
+                                      + ', '.join(unknown))
 
     def _on_set_parameters(self, params) -> SetParametersResult:
         # The loops and their certificates are set up once; changing them needs a restart.
@@ -238,29 +303,29 @@ class MatiMonitorNode(Node):
                 return SetParametersResult(successful=False,
                                            reason=f'{param.name} is read at start only')
             if param.name == 'status_period':
-                if param.type_ != Parameter.Type.DOUBLE or param.value <= 0:
-                    return SetParametersResult(successful=False,
-                                               reason='status_period must be a number > 0')
-                self._status_timer.timer_period_ns = round(param.value * NS_PER_S)
+                value = param.value
+                if param.type_ not in (Parameter.Type.DOUBLE, Parameter.Type.INTEGER) or \
+                        not math.isfinite(value) or value <= 0:
+                    return SetParametersResult(
+                        successful=False,
+                        reason=f'status_period must be a finite number > 0, found {value!r}')
+                self._status_timer.timer_period_ns = round(value * NS_PER_S)
+                # The new period counts from now, not from the last tick of the old one.
+                self._status_timer.reset()
         return SetParametersResult(successful=True)
 
     def _setup_recorders(self) -> None:
-        mode = self.get_parameter('record').value
-        if mode is False:
-            mode = 'off'
-        if mode not in ('events', 'all', 'off'):
-            raise ConfigError(f"parameter record must be 'events', 'all' or 'off', found "
-                              f'{mode!r}')
+        mode = self._params['record']
         if mode == 'off':
             return
         from mati_monitor.recorder import EventRecorder
-        log_dir = Path(os.path.expanduser(self.get_parameter('log_dir').value))
+        log_dir = Path(os.path.expanduser(self._params['log_dir']))
         for loop in self._loops:
             loop.recorder = EventRecorder(
                 loop.plan.config.name, log_dir, mode=mode,
-                pre_trigger_ns=round(self.get_parameter('pre_trigger_s').value * NS_PER_S),
-                post_trigger_ns=round(self.get_parameter('post_trigger_s').value * NS_PER_S),
-                max_log_bytes=int(self.get_parameter('max_log_bytes').value),
+                pre_trigger_ns=round(self._params['pre_trigger_s'] * NS_PER_S),
+                post_trigger_ns=round(self._params['post_trigger_s'] * NS_PER_S),
+                max_log_bytes=self._params['max_log_bytes'],
                 status_topic=self._status_topic, qos_for=self._offered_qos)
             self._check_recorder(loop)
         self._poll_timer = self.create_timer(0.2, self._poll_recorders, clock=self._steady)

@@ -1,0 +1,107 @@
+"""Parameters of the mati_monitor node: checked at once, before certification."""
+
+import subprocess
+import sys
+import time
+
+import pytest
+
+from ros_harness import Probe, loop_status, next_domain_id, node_env, start_node, stop_node
+
+pytestmark = pytest.mark.ros
+
+TOPICS = {'/t/x1': 'std_msgs/msg/Header'}
+
+
+def _config(tmp_path):
+    path = tmp_path / 'loops.yaml'
+    path.write_text('loops:\n  - name: lp\n    mati: 0.2\n    channels:\n'
+                    '      - {topic: /t/x1, node: 0, type: std_msgs/msg/Header}\n')
+    return path
+
+
+@pytest.mark.parametrize('name, value, match', [
+    ('status_period', '0', 'status_period must be > 0'),
+    ('status_period', '-1.5', 'status_period must be > 0'),
+    ('status_period', '.nan', 'status_period must be a finite number'),
+    ('error_hold_s', '-1', 'error_hold_s must be >= 0'),
+    ('pre_trigger_s', '-0.5', 'pre_trigger_s must be >= 0'),
+    ('post_trigger_s', 'abc', "post_trigger_s must be a finite number, found 'abc'"),
+    ('max_log_bytes', '0', 'max_log_bytes must be > 0'),
+    ('max_log_bytes', '-1e9', 'max_log_bytes must be > 0'),
+    ('record', 'sometimes', "record must be 'events', 'all' or 'off', found 'sometimes'"),
+    ('log_dir', "''", 'log_dir is empty'),
+    ('config', "''", 'config is empty'),
+])
+def test_bad_parameter_exits_2_naming_it(tmp_path, name, value, match):
+    params = {'record': 'off', name: value}
+    if name == 'log_dir':
+        params['record'] = 'events'
+    config = params.pop('config') if name == 'config' else _config(tmp_path)
+    proc = start_node(config, next_domain_id(), tmp_path / 'cache', **params)
+    out, _ = proc.communicate(timeout=30)
+    assert proc.returncode == 2, out
+    assert match in out and 'Traceback' not in out, out
+    assert len([line for line in out.splitlines() if 'error' in line.lower()]) == 1, out
+
+
+def test_readme_defaults_and_integer_numbers_are_accepted(tmp_path):
+    domain = next_domain_id()
+    proc = start_node(_config(tmp_path), domain, tmp_path / 'cache', status_period=2,
+                      error_hold_s=1, max_log_bytes='1e9', pre_trigger_s=1, post_trigger_s=0,
+                      record='false', staus_period=3)
+    probe = Probe(domain, TOPICS)
+    try:
+        probe.wait_subscribed()
+        probe.publish('/t/x1')
+        _, msg = probe.wait_status(lambda m: loop_status(m, 'lp') is not None)
+    finally:
+        probe.close()
+    out = stop_node(proc)
+    assert proc.returncode == 0, out
+    warnings = [line for line in out.splitlines() if 'does not have' in line]
+    assert len(warnings) == 1 and 'staus_period' in warnings[0], out
+
+
+def test_status_period_set_at_runtime_takes_effect(tmp_path):
+    domain = next_domain_id()
+    proc = start_node(_config(tmp_path), domain, tmp_path / 'cache', record='off',
+                      status_period=5)
+    probe = Probe(domain, TOPICS)
+    try:
+        probe.wait_subscribed()
+        env = node_env(domain, tmp_path / 'cache')
+        bad = subprocess.run([sys.executable, '-c', _SET, 'string'], env=env,
+                             capture_output=True, text=True, timeout=60)
+        assert bad.stdout.strip() == 'False', bad.stdout + bad.stderr
+        done = subprocess.run([sys.executable, '-c', _SET, '1'], env=env,
+                              capture_output=True, text=True, timeout=60)
+        assert done.stdout.strip() == 'True', done.stdout + done.stderr
+        start = time.time()
+        time.sleep(2.2)
+        with probe._lock:
+            arrivals = [t for t, _ in probe.statuses if t > start]
+        # An integer period of 1 s, counted from the change: 2 ticks in 2.2 s (not 0 at 5 s).
+        assert 2 <= len(arrivals) <= 3, arrivals
+    finally:
+        probe.close()
+    out = stop_node(proc)
+    assert proc.returncode == 0, out
+
+
+_SET = """
+import sys
+import rclpy
+from rcl_interfaces.srv import SetParameters
+from rclpy.parameter import Parameter
+rclpy.init()
+node = rclpy.create_node('setter')
+client = node.create_client(SetParameters, '/mati_monitor/set_parameters')
+assert client.wait_for_service(timeout_sec=20)
+value = int(sys.argv[1]) if sys.argv[1].isdigit() else sys.argv[1]
+request = SetParameters.Request(
+    parameters=[Parameter('status_period', value=value).to_parameter_msg()])
+future = client.call_async(request)
+rclpy.spin_until_future_complete(node, future, timeout_sec=20)
+print(future.result().results[0].successful)
+"""
