@@ -65,6 +65,8 @@ _MIN_TIMER_NS = 100_000
 _STALL_NS = 5_000_000
 # At most one violation log line per loop and second; the first is always shown.
 _LOG_THROTTLE_NS = NS_PER_S
+# At most one status published for violations per this interval (level changes: always).
+_BURST_NS = 50_000_000
 
 
 def message_class(msg_type: str):
@@ -190,12 +192,19 @@ class MatiMonitorNode(Node):
                     loop.pending[index] = chan.topic
                 else:
                     self._subscribe(loop, index, chan.msg_type)
+            # Header stamps follow ROS time (sim time with use_sim_time); receive stamps are
+            # wall clock, so their watchdog must not follow /clock.
             loop.timer = self.create_timer(loop.plan.mati_ns / NS_PER_S,
-                                           lambda lp=loop: self._on_watchdog(lp))
+                                           lambda lp=loop: self._on_watchdog(lp),
+                                           clock=None if loop.clock_is_ros else self._steady)
         if any(loop.pending for loop in self._loops):
             self._discover()
             self._discovery_timer = self.create_timer(_DISCOVERY_PERIOD_S, self._discover,
                                                       clock=self._steady)
+        self._last_immediate_ns = -_BURST_NS
+        self._burst_timer = self.create_timer(_BURST_NS / NS_PER_S, self._on_burst_timer,
+                                              clock=self._steady)
+        self._burst_timer.cancel()
         period = self._params['status_period']
         # Status, discovery and recorder timers run on the steady clock: with use_sim_time a
         # paused bag must not freeze the dashboards. Only the watchdog follows ROS time.
@@ -436,7 +445,7 @@ class MatiMonitorNode(Node):
             self._handle(loop, events)
         wake = loop.monitor.next_wakeup_ns()
         now = self._now_ns(loop)  # after the handling, which may have taken milliseconds
-        period = loop.plan.mati_ns if wake is None or wake <= now else wake - now
+        period = loop.plan.mati_ns if wake is None else wake - now
         period = max(period, _MIN_TIMER_NS)
         if loop.timer.timer_period_ns != period:
             loop.timer.timer_period_ns = period
@@ -445,8 +454,10 @@ class MatiMonitorNode(Node):
     def _handle(self, loop: _Loop, events) -> None:
         # The verdict goes out first: logging (to /rosout) and writing the evidence's
         # pre-window take milliseconds and must not delay the ERROR on /mati_status.
-        if any(isinstance(event, (Violation, LevelChange)) for event in events):
-            self._publish_status()
+        if any(isinstance(event, LevelChange) for event in events):
+            self._publish_now()
+        elif any(isinstance(event, (Violation, GapClosed)) for event in events):
+            self._publish_soon()
         name = loop.plan.config.name
         now = self._now_ns(loop)
         for event in events:
@@ -469,7 +480,26 @@ class MatiMonitorNode(Node):
                     f'{event.channel}, node {event.expected_node} was due',
                     throttle_duration_sec=1.0)
 
+    def _publish_now(self) -> None:
+        self._last_immediate_ns = time.monotonic_ns()
+        self._publish_status()
+
+    def _publish_soon(self) -> None:
+        # A violation (or the end of a silence) is published at once, but at most once per
+        # _BURST_NS: a loop far beyond its MATI must not flood the dashboards. A held-back
+        # status follows from a one-shot timer within _BURST_NS.
+        if time.monotonic_ns() - self._last_immediate_ns >= _BURST_NS:
+            self._publish_now()
+        elif self._burst_timer.is_canceled():
+            self._burst_timer.reset()
+
+    def _on_burst_timer(self) -> None:
+        self._burst_timer.cancel()
+        self._publish_now()
+
     def _log_violation(self, loop: _Loop, event: Violation, now: int) -> None:
+        # Throttled on the steady clock: ROS time may jump back (a bag played in a loop).
+        now = time.monotonic_ns()
         if now - loop.last_log_ns < _LOG_THROTTLE_NS:
             loop.suppressed += 1
             return

@@ -311,3 +311,17 @@ def test_silent_channel_is_named_once_the_loop_transmits(running):
                                and int(values(loop_status(m, 'lp'))['/t/x1/messages']) >= 5)
     message = loop_status(msg, 'lp').message
     assert 'no message yet on /t/x2' in message and '/t/x1' not in message
+
+
+def test_status_shows_the_length_of_an_ended_silence(running):
+    _, probe = running()
+    _stream(probe, 6, 0.03)
+    probe.publish('/t/x1')
+    time.sleep(0.35)                       # a silence of 0.35 s > MATI 0.2 s
+    probe.publish('/t/x2')
+    _, msg = probe.wait_status(
+        lambda m: loop_status(m, 'lp') is not None
+        and float(values(loop_status(m, 'lp'))['last_interval_s']) > MATI, timeout=5)
+    kv = values(loop_status(msg, 'lp'))
+    assert 0.33 < float(kv['last_interval_s']) < 0.6
+    assert kv['violations'] == '1'         # one gap, one violation
