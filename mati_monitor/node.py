@@ -42,6 +42,7 @@ from mati_monitor.monitor import (
     OrderError,
     TimeReset,
     Violation,
+    WarnInterval,
     format_stamp,
 )
 from mati_monitor.plan import plan_loop
@@ -456,7 +457,7 @@ class MatiMonitorNode(Node):
         # pre-window take milliseconds and must not delay the ERROR on /mati_status.
         if any(isinstance(event, LevelChange) for event in events):
             self._publish_now()
-        elif any(isinstance(event, (Violation, GapClosed)) for event in events):
+        elif any(isinstance(event, (Violation, GapClosed, WarnInterval)) for event in events):
             self._publish_soon()
         name = loop.plan.config.name
         now = self._now_ns(loop)

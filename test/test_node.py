@@ -85,6 +85,7 @@ def test_warn_band_gives_warn(running):
     probe.publish('/t/x1')
     time.sleep(0.85 * MATI)  # inside [0.8, 1) MATI
     probe.publish('/t/x2')
+    _stream(probe, 5, 0.03)  # no silence at the end while the status is read
     # A silence in the warn band is WARN already; the interval itself counts when x2 arrives.
     _, msg = probe.wait_status(lambda m: loop_status(m, 'lp') is not None
                                and int(values(loop_status(m, 'lp'))['warnings']) >= 1)
