@@ -105,14 +105,17 @@ def gain_bound_L(ncs: LinearNCS, protocol: Protocol, k: float) -> float:
     return protocol.M_W / protocol.alpha_W * norm * (1.0 + L_INFLATION)
 
 
-def is_positive_definite_exact(S: np.ndarray) -> bool:
+def is_positive_definite_exact(S) -> bool:
     """Decide exactly whether a symmetric matrix of Fractions is positive definite.
+
+    ``S`` is a square numpy object array or a list of rows (Fractions or ints); it is not
+    modified.
 
     Uses symmetric Gaussian elimination (LDL^T without pivoting): a symmetric matrix is
     positive definite iff every pivot is positive (Sylvester's criterion).
     """
-    n = S.shape[0]
-    work = [[Fraction(S[i, j]) for j in range(n)] for i in range(n)]
+    n = len(S)
+    work = [[Fraction(S[i][j]) for j in range(n)] for i in range(n)]
     for p in range(n):
         pivot = work[p][p]
         if pivot <= 0:

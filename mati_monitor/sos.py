@@ -66,7 +66,7 @@ import scipy.sparse
 
 from mati_monitor.bound import mati_bound
 from mati_monitor.errors import ModelError
-from mati_monitor.lmi import L_INFLATION
+from mati_monitor.lmi import L_INFLATION, is_positive_definite_exact
 from mati_monitor.polynomial import Polynomial, PolynomialLoop
 from mati_monitor.protocol import Protocol
 from mati_monitor.search import KPoint
@@ -226,23 +226,6 @@ class _Gram:
         return out
 
 
-def _exact_positive_definite(matrix: list[list[Fraction]]) -> bool:
-    """Sylvester's test by symmetric Gaussian elimination in exact arithmetic."""
-    a = [row[:] for row in matrix]
-    size = len(a)
-    for k in range(size):
-        pivot = a[k][k]
-        if pivot <= 0:
-            return False
-        for i in range(k + 1, size):
-            factor = a[i][k] / pivot
-            if factor:
-                row_i, row_k = a[i], a[k]
-                for j in range(k + 1, size):
-                    row_i[j] -= factor * row_k[j]
-    return True
-
-
 def _fraction_matrix(values: np.ndarray) -> list[list[Fraction]]:
     return [[Fraction(float(v)) for v in row] for row in values]
 
@@ -298,7 +281,7 @@ def _check_gram(gram: _Gram, target: list[Fraction], q_float: np.ndarray,
     min_eig = float(np.linalg.eigvalsh(q_float)[0]) if size else math.inf
     total = [[q[i][j] + r_mat[i][j] for j in range(size)] for i in range(size)]
     if exact_limit is None or size <= exact_limit:
-        ok = _exact_positive_definite(total)
+        ok = is_positive_definite_exact(total)
         return _GramCheck(ok, float(worst), float(bound), min_eig,
                           'exact' if ok else 'Gram matrix not positive definite')
     # Rounding Q + R to doubles moves each entry by <= eps/2 relatively, and LAPACK's
