@@ -12,7 +12,7 @@ import json
 import os
 import platform
 import tempfile
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -264,8 +264,3 @@ def versions() -> dict[str, str]:
         except PackageNotFoundError:
             out[name] = 'unknown'
     return out
-
-
-def point_dict(point: KPoint) -> dict:
-    """Return a KPoint as a plain dict (for tests and debugging)."""
-    return asdict(point)

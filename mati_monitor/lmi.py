@@ -34,13 +34,12 @@ import cvxpy as cp
 import numpy as np
 
 from mati_monitor.bound import mati_bound
-from mati_monitor.errors import CertificationError
 from mati_monitor.model import LinearNCS
 from mati_monitor.protocol import Protocol
 from mati_monitor.search import KPoint
 
 __all__ = ['LmiProgram', 'lmi_matrix', 'gain_bound_L', 'is_positive_definite_exact',
-           'require_feasible', 'check_numeric', 'prove_exact']
+           'check_numeric', 'prove_exact']
 
 #: Relative inflations of gamma^2 tried, in order, until the LMI holds with a margin.
 INFLATIONS = (1e-7, 1e-6, 1e-5, 1e-4, 1e-3)
@@ -269,15 +268,4 @@ def prove_exact(ncs: LinearNCS, protocol: Protocol, point: KPoint, delta: float)
     if is_positive_definite_exact(P) and is_positive_definite_exact(neg_lam) \
             and (ncs.n_e == 0 or not F.any() or is_positive_definite_exact(l_gap)):
         return replace(point, verified='exact')
-    return point
-
-
-
-
-def require_feasible(point: KPoint | None, delta: float, what: str) -> KPoint:
-    """Return ``point`` if it is checked, else raise CertificationError naming delta."""
-    if point is None or not point.ok:
-        reason = point.status if point is not None else 'no k gave a certificate'
-        raise CertificationError(f'no MATI can be certified for delta={delta:g}: the {what} '
-                                 f'LMI is infeasible or failed its check ({reason})')
     return point
