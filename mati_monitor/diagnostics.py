@@ -5,6 +5,7 @@ keys are stable, snake_case and numeric where they can be, so that PlotJuggler c
 and rqt_robot_monitor / Foxglove show them as they are.
 """
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 from mati_monitor.monitor import NS_PER_S, LoopStatus
@@ -30,7 +31,8 @@ def _s(ns: int | float | None) -> str:
     return 'nan' if ns is None else repr(ns / NS_PER_S)
 
 
-def status_report(status: LoopStatus, plan: LoopPlan, note: str | None = None) -> StatusReport:
+def status_report(status: LoopStatus, plan: LoopPlan, note: str | None = None,
+                  publishers: Mapping[int, int] | None = None) -> StatusReport:
     """Build the diagnostic content of one loop.
 
     Parameters
@@ -41,6 +43,10 @@ def status_report(status: LoopStatus, plan: LoopPlan, note: str | None = None) -
         The loop's MATI and its provenance.
     note : str, optional
         Appended to the message (e.g. that recording is disabled).
+    publishers : mapping of int to int, optional
+        Per channel index, the publishers the monitor's subscription has matched (channels
+        not subscribed yet are absent). Reported as ``<topic>/publishers``: a channel with
+        none cannot deliver, whatever its publisher believes.
     """
     values = [
         ('mati_s', repr(plan.mati_s)),
@@ -66,9 +72,11 @@ def status_report(status: LoopStatus, plan: LoopPlan, note: str | None = None) -
         ('resets', str(status.resets)),
         ('order_errors', str(status.order_errors)),
     ]
-    for chan in status.channels:
+    for index, chan in enumerate(status.channels):
         values.append((f'{chan.name}/messages', str(chan.messages)))
         values.append((f'{chan.name}/max_interval_s', _s(chan.max_interval_ns)))
+        if publishers is not None and index in publishers:
+            values.append((f'{chan.name}/publishers', str(publishers[index])))
     message = status.message if note is None else f'{status.message}; {note}'
     return StatusReport(level=int(status.level), name=STATUS_PREFIX + status.name,
                         message=message, hardware_id=status.name, values=tuple(values))

@@ -138,6 +138,7 @@ class _Loop:
         self.malformed = 0
         self.pending: dict[int, str] = {}     # channel index -> topic still to subscribe
         self.failed: dict[int, str] = {}      # channel index -> why it is not subscribed
+        self.subscriptions: dict[int, object] = {}  # channel index -> rclpy Subscription
         self.deferred = False
         self.last_log_ns = -_LOG_THROTTLE_NS
         self.suppressed = 0
@@ -364,8 +365,10 @@ class MatiMonitorNode(Node):
                               f'{msg_type} without a header; use stamp: receive')
         full_type = msg_type if msg_type.count('/') == 2 else msg_type.replace('/', '/msg/')
         callback = self._make_callback(loop, index, chan.topic, full_type, use_header)
-        self._mati_subscriptions.append(self.create_subscription(
-            cls, chan.topic, callback, SUBSCRIPTION_QOS, raw=True))
+        subscription = self.create_subscription(cls, chan.topic, callback, SUBSCRIPTION_QOS,
+                                                raw=True)
+        self._mati_subscriptions.append(subscription)
+        loop.subscriptions[index] = subscription
         self.get_logger().info(f'loop {loop.plan.config.name}: subscribed to {chan.topic} '
                                f'({full_type}, node {chan.node}, stamp {chan.stamp})')
 
@@ -536,12 +539,17 @@ class MatiMonitorNode(Node):
             if loop.pending:
                 notes.append('waiting for the type of ' + ', '.join(loop.pending.values()))
             topics = loop.plan.config.channels
+            # Matched on this side: a publisher may see the monitor before the monitor sees it,
+            # and a best-effort subscription drops what comes from an unmatched writer.
+            publishers = {index: sub.get_publisher_count()
+                          for index, sub in loop.subscriptions.items()}
             notes.extend(f'channel {topics[index].topic}: {reason}'
                          for index, reason in loop.failed.items())
             if status.transmissions:
                 # A channel that stays silent while the others transmit: a wrong topic name,
                 # a QoS mismatch or a dead node.
-                silent = [chan.name for index, chan in enumerate(status.channels)
+                silent = [chan.name + ('' if publishers.get(index) else ' (no publisher)')
+                          for index, chan in enumerate(status.channels)
                           if chan.messages == 0 and index not in loop.pending
                           and index not in loop.failed]
                 if silent:
@@ -550,7 +558,7 @@ class MatiMonitorNode(Node):
                 notes.append(f'{loop.malformed} malformed message(s) skipped')
             if loop.recorder is not None and loop.recorder.error:
                 notes.append(f'recording disabled: {loop.recorder.error}')
-            report = status_report(status, loop.plan, '; '.join(notes) or None)
+            report = status_report(status, loop.plan, '; '.join(notes) or None, publishers)
             msg = DiagnosticStatus(level=_LEVEL_BYTES[report.level], name=report.name,
                                    message=report.message, hardware_id=report.hardware_id,
                                    values=[KeyValue(key=k, value=v) for k, v in report.values])

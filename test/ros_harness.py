@@ -108,13 +108,34 @@ class Probe:
         return stamp_ns
 
     def wait_subscribed(self, timeout: float = 20.0) -> None:
-        """Wait until the node under test subscribes to every topic."""
+        """Wait until the node under test subscribes to every topic and has matched the
+        probe's publisher on its side too.
+
+        Discovery is asymmetric: the probe's publisher may count the node's subscription
+        while the node has not matched the publisher yet, and its best-effort subscription
+        drops what comes from an unmatched writer. The node reports its side as
+        ``<topic>/publishers`` in its status.
+        """
         deadline = time.time() + timeout
         while time.time() < deadline:
             if all(pub.get_subscription_count() > 0 for pub, _ in self.publishers.values()):
-                return
+                break
             time.sleep(0.05)
-        raise TimeoutError('the node did not subscribe to ' + ', '.join(self.publishers))
+        else:
+            raise TimeoutError('the node did not subscribe to ' + ', '.join(self.publishers))
+        if not self.publishers:
+            return
+
+        def matched(array) -> bool:
+            counts = {kv.key: kv.value for status in array.status for kv in status.values}
+            return all(int(counts.get(f'{topic}/publishers', '0')) > 0
+                       for topic in self.publishers)
+
+        try:
+            self.wait_status(matched, timeout=max(deadline - time.time(), 1.0))
+        except TimeoutError:
+            raise TimeoutError('the node did not match the publishers of '
+                               + ', '.join(self.publishers)) from None
 
     def wait_status(self, predicate, timeout: float = 10.0, source: str = 'statuses',
                     after: float = 0.0):

@@ -2,6 +2,7 @@
 
 import shutil
 import signal
+import threading
 import time
 
 import pytest
@@ -62,6 +63,14 @@ def _stream(probe, count, period, topics=('/t/x1', '/t/x2')):
     return stamp
 
 
+def _keep_streaming(probe, stop, period=0.1):
+    topics = ('/t/x1', '/t/x2')
+    i = 0
+    while not stop.wait(period):
+        probe.publish(topics[i % 2])
+        i += 1
+
+
 def test_regular_stream_is_ok(running):
     _, probe = running()
     _stream(probe, 20, 0.05)
@@ -76,6 +85,7 @@ def test_regular_stream_is_ok(running):
     assert float(kv['mati_s']) == MATI
     assert kv['violations'] == '0' and kv['method'] == 'fixed'
     assert 0.03 < float(kv['max_interval_s']) < 0.8 * MATI
+    assert kv['/t/x1/publishers'] == '1' and kv['/t/x2/publishers'] == '1'  # the probe's
     assert status.hardware_id == 'lp'
 
 
@@ -229,7 +239,6 @@ def _flood(probe, stop):
 
 @pytest.mark.parametrize('run', range(3))
 def test_repeated_sigint_under_load_exits_cleanly(tmp_path, run):
-    import threading
     domain = next_domain_id()
     proc = start_node(_config(tmp_path), domain, tmp_path / 'cache', record='events',
                       log_dir=tmp_path / 'logs', status_period=0.01)
@@ -312,6 +321,22 @@ def test_silent_channel_is_named_once_the_loop_transmits(running):
                                and int(values(loop_status(m, 'lp'))['/t/x1/messages']) >= 5)
     message = loop_status(msg, 'lp').message
     assert 'no message yet on /t/x2' in message and '/t/x1' not in message
+    assert '(no publisher)' not in message     # the probe publishes /t/x2, it just sends nothing
+
+
+def test_channel_without_publisher_is_named_so(running, tmp_path):
+    config = tmp_path / 'three.yaml'
+    config.write_text('loops:\n  - name: lp\n    mati: 0.2\n    channels:\n'
+                      '      - {topic: /t/x1, node: 0, type: std_msgs/msg/Header}\n'
+                      '      - {topic: /t/x2, node: 1, type: geometry_msgs/msg/PointStamped}\n'
+                      '      - {topic: /t/none, node: 2, type: std_msgs/msg/Header}\n')
+    _, probe = running(config)
+    _stream(probe, 10, 0.03)
+    _, msg = probe.wait_status(lambda m: loop_status(m, 'lp') is not None
+                               and int(values(loop_status(m, 'lp'))['/t/x1/messages']) >= 5)
+    status = loop_status(msg, 'lp')
+    assert 'no message yet on /t/none (no publisher)' in status.message
+    assert values(status)['/t/none/publishers'] == '0'
 
 
 def test_status_shows_the_length_of_an_ended_silence(running):
@@ -320,9 +345,18 @@ def test_status_shows_the_length_of_an_ended_silence(running):
     probe.publish('/t/x1')
     time.sleep(0.35)                       # a silence of 0.35 s > MATI 0.2 s
     probe.publish('/t/x2')
-    _, msg = probe.wait_status(
-        lambda m: loop_status(m, 'lp') is not None
-        and float(values(loop_status(m, 'lp'))['last_interval_s']) > MATI, timeout=5)
+    # Keep transmitting: a silence at the end would be a second violation by the time a
+    # slow (loaded) machine delivers the status.
+    stop = threading.Event()
+    keep = threading.Thread(target=_keep_streaming, args=(probe, stop), daemon=True)
+    keep.start()
+    try:
+        _, msg = probe.wait_status(
+            lambda m: loop_status(m, 'lp') is not None
+            and float(values(loop_status(m, 'lp'))['last_interval_s']) > MATI, timeout=5)
+    finally:
+        stop.set()
+        keep.join()
     kv = values(loop_status(msg, 'lp'))
     assert 0.33 < float(kv['last_interval_s']) < 0.6
     assert kv['violations'] == '1'         # one gap, one violation
