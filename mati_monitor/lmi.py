@@ -14,6 +14,15 @@ of Heijmans et al. (2017, Thm. 3), i.e. the baseline of Carnevale, Teel & Nesic 
 Since :math:`k`, :math:`k^2` and :math:`\delta^2` enter affinely, they are cvxpy Parameters:
 the problem is compiled once per loop and re-solved for every :math:`(k, \delta)`.
 
+**Time scale.** The program's slack and floor are fixed numbers, so they would weigh
+differently on a loop a hundred times faster or slower than 1 rad/s. With :math:`t = t'/\omega`
+the loop's matrices and :math:`\delta` are rates (:math:`\tilde A = A/\omega`, ...,
+:math:`\tilde\delta = \delta/\omega`), and :math:`P = \omega\tilde P`,
+:math:`\gamma = \omega\tilde\gamma` give :math:`\Lambda = \omega^2\tilde\Lambda`, so
+the program is solved for the loop in the time unit :math:`1/\omega` (a power of two near the
+norm of the loop's matrix, so that the rescaling is exact in binary) and its answer is mapped
+back. :math:`\tau` scales as :math:`1/\omega`; the checks below run on the loop as given.
+
 A solver's answer is not a proof. :meth:`LmiProgram.solve` rebuilds :math:`\Lambda` in numpy
 from the returned :math:`P` and an inflated :math:`\gamma^2` and requires
 :math:`\lambda_{\max}(\Lambda) < 0` and :math:`\lambda_{\min}(P) > 0` with a margin
@@ -39,22 +48,44 @@ from mati_monitor.protocol import Protocol
 from mati_monitor.search import KPoint
 
 __all__ = ['LmiProgram', 'lmi_matrix', 'gain_bound_L', 'is_positive_definite_exact',
-           'check_numeric', 'prove_exact']
+           'check_numeric', 'prove_exact', 'time_scale', 'power_of_two_near']
 
 #: Relative inflations of gamma^2 tried, in order, until the LMI holds with a margin.
 INFLATIONS = (1e-7, 1e-6, 1e-5, 1e-4, 1e-3)
-#: Required margin: lambda_max(Lambda) <= -MARGIN * scale and lambda_min(P) >= MARGIN * |P|.
+#: Required margin, relative to the size of the entries (floating-point error is relative):
+#: lambda_max(Lambda) <= -MARGIN * max|Lambda| and lambda_min(P) >= MARGIN * lambda_max(P).
 MARGIN = 1e-10
-#: Lower bound P >= P_FLOOR I imposed in the program (cvxpy has no strict inequalities).
+#: Lower bound P >= P_FLOOR I imposed in the program (cvxpy has no strict inequalities), in
+#: the program's time unit (see :func:`time_scale`).
 P_FLOOR = 1e-7
 #: The program asks for Lambda <= -LMI_SLACK I, not Lambda <= 0. Without this slack an
 #: interior-point solver may return Lambda tight (to its tolerance, ~1e-9 positive) in a
-#: direction without an e-component, where inflating gamma cannot restore the sign.
+#: direction without an e-component, where inflating gamma cannot restore the sign. In the
+#: program's time unit.
 LMI_SLACK = 1e-6
 #: L_k is rounded up by this relative amount so that the exact check of eq_L_lin is strict.
 L_INFLATION = 1e-12
 #: Above this size (n_x + n_e) the exact proof is skipped: rational elimination gets slow.
 EXACT_MAX_SIZE = 40
+
+
+def time_scale(ncs: LinearNCS) -> float:
+    """Return the rate :math:`\\omega` the program is solved in: the power of two nearest
+    (in ratio) to the spectral norm of :math:`[A, E; C, F]` (1 for a zero loop).
+
+    A power of two makes :math:`A/\\omega`, ... and the mapping back of :math:`P` and
+    :math:`\\gamma^2` exact in floating point.
+    """
+    full = np.block([[ncs.A, ncs.E], [ncs.C, ncs.F]]) if ncs.n_e else ncs.A
+    return power_of_two_near(float(np.linalg.norm(full, 2)) if full.size else 0.0)
+
+
+def power_of_two_near(rate: float) -> float:
+    """The power of two nearest to ``rate`` in ratio; 1 for 0 or a non-finite rate."""
+    if not math.isfinite(rate) or rate <= 0.0:
+        return 1.0
+    # Far from float range limits, so that scaled data and the mapping back stay exact.
+    return math.ldexp(1.0, max(-200, min(200, round(math.log2(rate)))))
 
 
 def _m_w2_exact(protocol: Protocol) -> Fraction:
@@ -146,9 +177,10 @@ class LmiProgram:
         self.ncs = ncs
         self.protocol = protocol
         self.solver = solver
+        self.omega = omega = time_scale(ncs)
         n_x, n_e = ncs.n_x, ncs.n_e
         m2, a2 = protocol.M_W ** 2, protocol.alpha_W ** 2
-        A, E, C, F = ncs.A, ncs.E, ncs.C, ncs.F
+        A, E, C, F = (ncs.A / omega, ncs.E / omega, ncs.C / omega, ncs.F / omega)
         self._k = cp.Parameter(nonneg=True, name='k')
         self._k2 = cp.Parameter(nonneg=True, name='k2')
         self._d2 = cp.Parameter(pos=True, name='delta2')
@@ -179,7 +211,8 @@ class LmiProgram:
         if not 0.0 <= k < 1.0:
             raise ValueError(f'k must be in [0, 1), found {k!r}')
         L = gain_bound_L(self.ncs, self.protocol, k)
-        self._k.value, self._k2.value, self._d2.value = k, k * k, delta * delta
+        omega = self.omega
+        self._k.value, self._k2.value, self._d2.value = k, k * k, (delta / omega) ** 2
         start = time.perf_counter()
         try:
             with warnings.catch_warnings():
@@ -193,9 +226,10 @@ class LmiProgram:
             self.solve_seconds += time.perf_counter() - start
         if status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) or self._g2.value is None:
             return KPoint(k, 0.0, None, L, status, 'failed')
-        P = np.array(self._P.value, dtype=float)
+        # Back to the loop's own time unit (exact: omega is a power of two).
+        P = omega * np.array(self._P.value, dtype=float)
         P = 0.5 * (P + P.T)
-        gamma2 = float(self._g2.value)
+        gamma2 = omega * omega * float(self._g2.value)
         checked = check_numeric(self.ncs, self.protocol, P, gamma2, k, delta)
         if checked is None:
             return KPoint(k, 0.0, None, L, status, 'failed', {'P': P.tolist()})
@@ -226,13 +260,14 @@ def check_numeric(ncs: LinearNCS, protocol: Protocol, P: np.ndarray, gamma2: flo
     if not (np.all(np.isfinite(P)) and math.isfinite(gamma2) and gamma2 > 0.0):
         return None
     p_eig = np.linalg.eigvalsh(P)
-    if p_eig[0] <= MARGIN * max(1.0, abs(p_eig[-1])):
+    if p_eig[0] <= MARGIN * abs(p_eig[-1]):
         return None
     for inflation in inflations:
         g2 = gamma2 * (1.0 + inflation)
         lam = lmi_matrix(ncs, protocol, P, g2, k, delta)
-        scale = max(1.0, float(np.max(np.abs(lam))))
-        if np.linalg.eigvalsh(lam)[-1] <= -MARGIN * scale:
+        # Relative, so that the same loop in another time unit passes alike.
+        scale = float(np.max(np.abs(lam)))
+        if scale > 0.0 and np.linalg.eigvalsh(lam)[-1] <= -MARGIN * scale:
             return g2
     return None
 

@@ -43,6 +43,14 @@ matched; the bookkeeping is plain Python, the cvxpy problem is built once per
 :math:`\delta` with Parameters :math:`1-k` and :math:`(1-k)^2` (DPP) and re-solved per
 :math:`k` with Clarabel.
 
+**Time scale.** As for the LMI (:func:`mati_monitor.lmi.time_scale`), the program's margins
+are fixed numbers, so it is solved with time in the unit :math:`1/\omega`: :math:`f/\omega`,
+:math:`g/\omega`, :math:`\delta/\omega`, with :math:`\omega` the power of two nearest to
+the norm of the Jacobian of :math:`(f, g)` at the origin. Then :math:`p = \omega^2\tilde p`
+for :math:`V = \omega\tilde V`, :math:`\gamma = \omega\tilde\gamma`, and the exact
+proof for the scaled loop is one for the loop as given. Results are reported in the loop's
+own unit.
+
 **Verification.** See :meth:`SosProgram.solve`: the returned :math:`V`, Gram matrices and an
 inflated :math:`\gamma` are checked in exact rational arithmetic (``verified='exact'``), or,
 for large bases, with a floating-point eigenvalue bound (``'numeric'``); a dense grid check of
@@ -66,7 +74,7 @@ import scipy.sparse
 
 from mati_monitor.bound import mati_bound
 from mati_monitor.errors import ModelError
-from mati_monitor.lmi import L_INFLATION, is_positive_definite_exact
+from mati_monitor.lmi import L_INFLATION, is_positive_definite_exact, power_of_two_near
 from mati_monitor.polynomial import Polynomial, PolynomialLoop
 from mati_monitor.protocol import Protocol
 from mati_monitor.search import KPoint
@@ -359,6 +367,8 @@ class SosProgram:
         self.solves = 0
         self._compiled: dict[float, _Compiled] = {}
         self._grid_cache: list[dict[str, Any]] | None = None
+        #: The rate the program is solved in (see the module's "Time scale").
+        self.omega = _time_scale(loop)
         self._setup()
 
     # -- structure (exact, delta-independent) -------------------------------------------
@@ -375,23 +385,28 @@ class SosProgram:
         self._G_float = g_float.reshape(ne, ne)
         self._G_norm = float(np.linalg.norm(self._G_float, 2)) if ne else 0.0
 
+        # The program's data in its time unit 1/omega (exact: omega is a power of two).
+        rate = 1 / Fraction(self.omega)
+        f_s = [fi * rate for fi in loop.f]
+        g_s = [gi * rate for gi in loop.g]
         xs = [Polynomial.variable(names, n) for n in loop.states]
         es = [Polynomial.variable(names, n) for n in loop.errors]
         zero = Polynomial.constant(names, 0)
-        ge_vec = [sum((es[j] * self.G[i][j] for j in range(ne)), zero) for i in range(ne)]
+        ge_vec = [sum((es[j] * (self.G[i][j] * rate) for j in range(ne)), zero)
+                  for i in range(ne)]
 
         # V's monomials (in the states) and, per monomial m_j, q_j = -<grad m_j, f>.
         self._v_monos = _monomials(nx, 2, loop.V_degree)
         q_polys = []
         for mono in self._v_monos:
             term = Polynomial(names, {(*mono, *([0] * (len(names) - nx))): Fraction(1)})
-            flow = (term.diff(n) * fi for n, fi in zip(loop.states, loop.f, strict=True))
+            flow = (term.diff(n) * fi for n, fi in zip(loop.states, f_s, strict=True))
             q_polys.append(-sum(flow, zero))
         pieces = {
             'xx': sum((x * x for x in xs), zero),
             'ee': sum((e * e for e in es), zero),
-            'gg': sum((gi * gi for gi in loop.g), zero),
-            'ge': sum((gi * gei for gi, gei in zip(loop.g, ge_vec, strict=True)), zero),
+            'gg': sum((gi * gi for gi in g_s), zero),
+            'ge': sum((gi * gei for gi, gei in zip(g_s, ge_vec, strict=True)), zero),
             'GG': sum((gei * gei for gei in ge_vec), zero),
         }
         split_q = [_split(q, width) for q in q_polys]
@@ -459,10 +474,11 @@ class SosProgram:
         return tuple(self._compiled)
 
     def problem(self, delta: float) -> cp.Problem:
-        """The compiled (DPP) cvxpy problem for ``delta``, compiling it if needed."""
+        """The compiled (DPP) cvxpy problem for ``delta``, compiling it if needed (in the
+        program's time unit: for :math:`\\delta/\\omega`)."""
         delta = float(delta)
         if delta not in self._compiled:
-            self._compiled[delta] = self._compile(delta)
+            self._compiled[delta] = self._compile(delta / self.omega)
         return self._compiled[delta].problem
 
     @property
@@ -493,6 +509,7 @@ class SosProgram:
 
     # -- compile per delta ------------------------------------------------------------------
     def _compile(self, delta: float) -> _Compiled:
+        # delta in the program's time unit.
         p = self.protocol
         m2, a2, d2 = p.M_W ** 2, p.alpha_W ** 2, delta ** 2
         gram = self._gram
@@ -534,7 +551,8 @@ class SosProgram:
     # -- exact coefficients ---------------------------------------------------------------
     def _target(self, vi: int, coef: Sequence[Fraction], gamma2: Fraction, delta: Fraction,
                 s: Fraction) -> list[Fraction]:
-        """Exact coefficients of p at vertex ``vi`` with rigorous bounds on M_W and alpha_W."""
+        """Exact coefficients of p at vertex ``vi`` with rigorous bounds on M_W and alpha_W
+        (all in the program's time unit)."""
         p = self.protocol
         m2 = Fraction(p.M_W) ** 2 * (1 + _CONSTANT_SLACK)
         a2 = Fraction(p.alpha_W) ** 2 * (1 - _CONSTANT_SLACK)
@@ -737,15 +755,22 @@ class SosProgram:
     def _point(self, k: float, delta: float, status: str, coef_f: np.ndarray,
                grams: Sequence[np.ndarray], gram_v: np.ndarray, gamma_solver: float,
                inflations: Sequence[float], force_exact: bool = False) -> KPoint:
-        """Verify a candidate (V, Gram matrices, gamma) and build its KPoint."""
+        """Verify a candidate (V, Gram matrices, gamma) and build its KPoint.
+
+        ``delta`` is in the loop's time unit; ``coef_f``, the Gram matrices and
+        ``gamma_solver`` are the program's, in its unit (:attr:`omega`).
+        """
         exact_limit = None if force_exact else self.exact_limit
         L = self.L(k)
-        # V's coefficients are taken as the decimals of the doubles' shortest repr: then the
-        # text V_exact (and a JSON round trip) gives back exactly the V that was checked.
-        coef = [Fraction(repr(float(c))) for c in coef_f]
-        delta_q = Fraction(repr(delta))
+        omega = self.omega
+        # V's coefficients (in the loop's unit) are taken as the decimals of the doubles'
+        # shortest repr: then the text V_exact (and a JSON round trip) gives back exactly the
+        # V that was checked. omega is a power of two: omega * coef_f is exact.
+        coef_out = omega * np.asarray(coef_f, dtype=float)
+        coef = [Fraction(repr(float(c))) / Fraction(omega) for c in coef_out]
+        delta_q = Fraction(repr(delta)) / Fraction(omega)
         s = 1 - Fraction(k)
-        V = self.V_polynomial(coef_f)
+        V = self.V_polynomial(coef_out)
         nvert = len(self._vertices)
         if len(grams) != nvert or any(np.shape(g) != (len(self._basis),) * 2 for g in grams) \
                 or np.shape(gram_v) != (len(self._v_basis),) * 2:
@@ -771,7 +796,7 @@ class SosProgram:
         passed = False
         if v_check.ok:
             for eta in inflations:
-                gamma_c = max(gamma_solver, delta) * (1.0 + eta)
+                gamma_c = max(gamma_solver, delta / omega) * (1.0 + eta)
                 gamma2_q = Fraction(gamma_c) ** 2
                 if gamma2_q < delta_q * delta_q:   # the derivation assumes gamma >= delta
                     continue
@@ -780,6 +805,8 @@ class SosProgram:
                 if all(c.ok for c in checks):
                     passed = True
                     break
+        # Back to the loop's unit; the grid check runs there, on f and g as given.
+        gamma_c, gamma_solver = gamma_c * omega, gamma_solver * omega
         grid = self.grid_check(k, delta, gamma_c if passed else gamma_solver, V)
         methods = {c.method for c in (*checks, v_check)}
         if passed and grid['violations'] == 0 and grid['V_violations'] == 0:
@@ -793,8 +820,9 @@ class SosProgram:
             'V': _display(V),
             'V_exact': V.text(),
             'V_coefficients': {_mono_text(m, self.loop.states): float(c)
-                               for m, c in zip(self._v_monos, coef_f, strict=True)},
+                               for m, c in zip(self._v_monos, coef_out, strict=True)},
             'epsilon_V': self.epsilon_V,
+            'time_scale': omega,
             'gamma_solver': gamma_solver,
             'gamma_checked': gamma_c if passed else None,
             'inflation': eta if passed else None,
@@ -849,10 +877,13 @@ def _recheck(program: SosProgram, point: KPoint, delta: float,
         stored = [dict(v) for v in gram['vertices']]
         if stored != [dict(v) for v in program.vertices]:
             return failed
-        coef_f = np.array([float(coefficients[m]) for m in program.V_monomials])
+        if float(cert.get('time_scale', 1.0)) != program.omega:
+            return failed      # Gram matrices of another time unit
+        omega = program.omega
+        coef_f = np.array([float(coefficients[m]) for m in program.V_monomials]) / omega
         grams = [np.array(q, dtype=float) for q in gram['Q']]
         gram_v = np.array(gram['Q_V'], dtype=float)
-        gamma = float(cert['gamma_checked'])
+        gamma = float(cert['gamma_checked']) / omega
         fresh = program._point(point.k, delta, point.status, coef_f, grams, gram_v, gamma,
                                (0.0,), force_exact)
     except (TypeError, KeyError, ValueError, IndexError):
@@ -885,3 +916,14 @@ def recheck_point(loop: PolynomialLoop, protocol: Protocol, point: KPoint | None
     if not isinstance(point.certificate, dict):
         return replace(point, verified='failed', mati_s=0.0)
     return _recheck(SosProgram(loop, protocol), point, delta)
+
+
+def _time_scale(loop: PolynomialLoop) -> float:
+    """The power of two nearest to the spectral norm of the Jacobian of (f, g) with respect to
+    (x, e) at the origin (parameters at the centre of their box); 1 if it is zero."""
+    at = {n: 0 for n in (*loop.states, *loop.errors)}
+    at.update(loop.parameter_midpoint())
+    rows = [[float(fi.diff(n).evaluate(at)) for n in (*loop.states, *loop.errors)]
+            for fi in (*loop.f, *loop.g)]
+    jac = np.array(rows, dtype=float)
+    return power_of_two_near(float(np.linalg.norm(jac, 2)) if jac.size else 0.0)

@@ -97,6 +97,31 @@ def test_recheck_rejects_a_tampered_certificate(example2):
     assert again.verified == 'failed' and again.mati_s == 0.0 and not again.ok
 
 
+def _in_time_unit(model, speed):
+    """The same loop with every rate times ``speed`` (time measured in units 1/speed)."""
+    from fractions import Fraction
+
+    from mati_monitor.model import LinearNCS
+    ncs, factor = model.loop, Fraction(repr(speed))
+    exact = {key: value * factor for key, value in ncs.exact.items()}
+    scaled = LinearNCS(ncs.A * speed, ncs.E * speed, ncs.C * speed, ncs.F * speed, exact)
+    return dataclasses.replace(model, loop=scaled)
+
+
+@pytest.mark.parametrize('speed', [1e-3, 3.0, 100.0, 1e4])
+def test_certified_mati_does_not_depend_on_the_time_unit(example2, speed):
+    # tau is a time: the loop sped up by `speed` (and delta with it, a rate) must give
+    # tau / speed, baseline included, not a MATI eaten by a fixed solver margin.
+    model, program = example2
+    reference = certify(model, [0.1, 2.0], program=program)
+    fast = certify(_in_time_unit(model, speed), [0.1 * speed, 2.0 * speed])
+    assert not fast.failures
+    for ref, res in zip(reference.results, fast.results, strict=True):
+        assert res.verified == 'exact'
+        assert res.baseline.mati_s * speed == pytest.approx(ref.baseline.mati_s, rel=1e-4)
+        assert res.improved.mati_s * speed == pytest.approx(ref.improved.mati_s, rel=1e-4)
+
+
 def test_adaptive_reaches_grid_within_0_1_percent(example2):
     model, program = example2
     grid = certify(model, method='grid', program=program)

@@ -134,6 +134,29 @@ def test_example1_improved(search1):
     assert search1.solves <= 60
 
 
+@pytest.mark.parametrize('speed', [0.01, 100.0])
+def test_certified_mati_does_not_depend_on_the_time_unit(search1, example1, speed):
+    # The loop with f, g (and delta) times `speed` is Example 1 in another time unit: tau
+    # divides by speed, the baseline included (fixed Gram margins used to eat it).
+    factor = Fraction(repr(speed))
+    fast = replace(example1, f=tuple(p * factor for p in example1.f),
+                   g=tuple(p * factor for p in example1.g))
+    program = SosProgram(fast, SD)
+    found = search_k(lambda k: program.solve(k, DELTA * speed))
+    base = next(p for p in found.points if p.k == 0.0)
+    ref_base = next(p for p in search1.points if p.k == 0.0)
+    assert base.verified == 'exact' and found.best.verified == 'exact'
+    assert base.mati_s * speed == pytest.approx(ref_base.mati_s, rel=1e-4)
+    assert found.best.mati_s * speed == pytest.approx(search1.best.mati_s, rel=1e-4)
+    # V is a rate (V = omega V~): it scales with the speed, and the stored certificate
+    # rechecks in the loop's own unit.
+    coef = found.best.certificate['V_coefficients']
+    assert coef['x**4'] / speed == pytest.approx(
+        search1.best.certificate['V_coefficients']['x**4'], rel=1e-3)
+    again = recheck_point(fast, SD, found.best, DELTA * speed)
+    assert again.verified == 'exact' and again.mati_s == found.best.mati_s
+
+
 def test_paper_certificates_hold_with_the_corrected_H(prog1, example1):
     """The paper's own V and gamma satisfy eq_V_bound with H_k = |g - (1-k) G e| (NOTES 1.4)."""
     names = example1.variables
