@@ -29,7 +29,7 @@ from mati_monitor.mcap_io import open_bag
 from mati_monitor.recorder import VIOLATION_METADATA
 from ros_harness import next_domain_id, node_env
 
-MATI_NS = 281_705_899          # Example 2, TOD, delta 0.1 (Table 1: 0.2817 s)
+MATI_NS = 281_705_899          # about Example 2's, TOD, delta 0.1 (Table 1: 0.2817 s)
 PNG_MAGIC = b'\x89PNG\r\n\x1a\n'
 
 
@@ -257,7 +257,9 @@ def test_demo_tod_run_matches_the_schedule(tmp_path):
     assert summary['protocol'] == 'TOD' and summary['interrupted'] is False
     assert summary['mati_s'] == pytest.approx(0.2817, abs=1e-4)
     assert summary['baseline_mati_s'] == pytest.approx(0.1399, abs=1e-4)
-    _check_run(out, summary, MATI_NS)
+    # The schedule is drawn around the MATI the demo certified (solver noise: ~1e-6 s).
+    assert summary['mati_ns'] == pytest.approx(MATI_NS, abs=10_000)
+    _check_run(out, summary, summary['mati_ns'])
     assert f"{summary['monitor_violations']} reported: MATCH" in text
     assert _own_processes(tmp_path / 'cache') == []
 

@@ -495,10 +495,11 @@ def test_node_and_replay_agree_on_the_same_stream(tmp_path, capsys):
         '{topic: /t/x1, node: 0}', '{topic: /t/x1, node: 0, type: std_msgs/msg/Header}')
         .replace('{topic: /t/x2, node: 1}',
                  '{topic: /t/x2, node: 1, type: geometry_msgs/msg/PointStamped}'))
-    # Regular 100 ms; warnings at 0.85 and 0.9 MATI; violations of 1.6 and 2 MATI. The warn
-    # intervals stay 50 ms clear of the MATI, so delivery jitter cannot make them silences.
-    steps = ([100 * MS] * 6 + [425 * MS] + [100 * MS] * 4 + [800 * MS] + [100 * MS] * 4
-             + [450 * MS] + [100 * MS] * 3 + [1000 * MS] + [100 * MS] * 3 + [425 * MS]
+    # Regular 100 ms; warnings at 0.81 and 0.82 MATI; violations of 1.6 and 2 MATI. The warn
+    # intervals (exact in the stamps) stay 90 ms clear of the MATI, so a publish or delivery
+    # delayed on a loaded machine cannot make them silences on the node's clock.
+    steps = ([100 * MS] * 6 + [405 * MS] + [100 * MS] * 4 + [800 * MS] + [100 * MS] * 4
+             + [410 * MS] + [100 * MS] * 3 + [1000 * MS] + [100 * MS] * 3 + [405 * MS]
              + [100 * MS] * 3)
     planned_violations = [step for step in steps if step > mati_ns]
     planned_warnings = [step for step in steps if 0.8 * mati_ns <= step <= mati_ns]
