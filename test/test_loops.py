@@ -210,6 +210,18 @@ def test_unsafe_tag_is_refused(tmp_path):
     assert not marker.exists()
 
 
+def test_duplicate_channel_key_is_refused(tmp_path):
+    path = _write(tmp_path, """\
+        loops:
+          - name: lp
+            mati: 0.2
+            channels:
+              - {topic: /a, node: 0, topic: /b}
+        """)
+    with pytest.raises(ConfigError, match=r"duplicate key 'topic' at line 5"):
+        load_loops(path)
+
+
 def test_monitor_for_round_robin_checks_sorted_nodes(tmp_path):
     path = _write(tmp_path, """\
         loops:

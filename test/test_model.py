@@ -142,6 +142,18 @@ def test_file_errors(tmp_path):
         load_model(unsafe)
 
 
+def test_yaml_reads_exponent_floats_and_refuses_duplicate_keys(tmp_path, config_dir):
+    text = (config_dir / 'example2_tod.yaml').read_text()
+    # YAML 1.1 would read 1e-1 as the string '1e-1'; it is the number 0.1 (YAML 1.2, JSON).
+    exponent = tmp_path / 'exponent.yaml'
+    exponent.write_text(text.split('certify:')[0] + 'certify:\n  delta: [2e0, 1E-1]\n')
+    assert load_model(exponent).deltas == (2.0, 0.1)
+    twice = tmp_path / 'twice.yaml'
+    twice.write_text(text.split('certify:')[0] + 'certify:\n  delta: 0.1\n  delta: 0.2\n')
+    with pytest.raises(ModelError, match=r"duplicate key 'delta' at line \d+, column 3$"):
+        load_model(twice)
+
+
 def test_both_networked_with_feedthrough_is_refused():
     # A y transmission would move u = C_c x_c + D_c y_hat: the protocol's reset fails.
     with pytest.raises(ModelError, match='networked: both needs a controller without '
