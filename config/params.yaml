@@ -13,5 +13,6 @@ mati_monitor:
     post_trigger_s: 2.0                 # s recorded after it
     record: events                      # events | all | off
     max_log_bytes: 1000000000           # disk budget of log_dir (oldest event files go first)
+    split_bytes: 268435456              # record: all starts a new file after this many bytes
     use_certificate_cache: true         # reuse a saved certificate if the model digest matches
     use_sim_time: false                 # true to follow /clock (bags played with --clock)

@@ -240,6 +240,8 @@ class MatiMonitorNode(Node):
                 "'all' (everything, split by size) or 'off'.", dynamic=True)
         declare('max_log_bytes', 1_000_000_000, 'Disk budget of log_dir; the oldest event '
                 'files are deleted first.', dynamic=True)
+        declare('split_bytes', 256 * 2**20, "With record 'all': bytes after which a new file "
+                'is started.', dynamic=True)
         declare('use_certificate_cache', True, 'Reuse a saved certificate whose model digest '
                 'matches (it is checked again on load).')
         if not self.has_parameter('use_sim_time'):
@@ -272,10 +274,12 @@ class MatiMonitorNode(Node):
             'pre_trigger_s': number('pre_trigger_s', positive=False),
             'post_trigger_s': number('post_trigger_s', positive=False),
             'max_log_bytes': int(number('max_log_bytes', positive=True)),
+            'split_bytes': int(number('split_bytes', positive=True)),
         }
-        if params['max_log_bytes'] <= 0:
-            raise ConfigError('parameter max_log_bytes must be >= 1 (bytes), found '
-                              f"{get('max_log_bytes')!r}")
+        for name in ('max_log_bytes', 'split_bytes'):
+            if params[name] <= 0:
+                raise ConfigError(f'parameter {name} must be >= 1 (bytes), found '
+                                  f'{get(name)!r}')
         mode = get('record')
         if mode is False:  # YAML and --ros-args read a bare `off` as false
             mode = 'off'
@@ -337,8 +341,17 @@ class MatiMonitorNode(Node):
                 pre_trigger_ns=round(self._params['pre_trigger_s'] * NS_PER_S),
                 post_trigger_ns=round(self._params['post_trigger_s'] * NS_PER_S),
                 max_log_bytes=self._params['max_log_bytes'],
+                split_bytes=self._params['split_bytes'],
                 status_topic=self._status_topic, qos_for=self._offered_qos)
             self._check_recorder(loop)
+            stale = loop.recorder.stale_parts
+            if stale:
+                # Left by a run that was killed (SIGKILL, power loss): the evidence is still
+                # in them, but no reader opens a file without its footer.
+                self.get_logger().warning(
+                    f'loop {loop.plan.config.name}: {len(stale)} unfinished evidence file(s) '
+                    f'from an earlier run in {loop.recorder.directory}; restore each with '
+                    f'`mati recover FILE`, e.g. mati recover {stale[-1]}')
         self._poll_timer = self.create_timer(0.2, self._poll_recorders, clock=self._steady)
 
     def _offered_qos(self, topic: str) -> str | None:
@@ -601,22 +614,33 @@ def _ignore_further_signals() -> None:
     # close() half way: the evidence files would be left unfinished. SIGKILL still works.
     # SIG_IGN, not a no-op handler: Python resets handlers (not ignored signals) to SIG_DFL
     # while it finalizes, and a signal then would kill the process.
-    for signum in (signal.SIGINT, signal.SIGTERM):
+    for signum in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
         try:
             signal.signal(signum, signal.SIG_IGN)
         except (ValueError, OSError):  # not the main thread: nothing to protect
             pass
 
 
+def _on_hangup(signum, frame) -> None:
+    # The terminal went away (ssh dropped, tmux pane closed): stop as on SIGTERM, so that
+    # the evidence files are finished instead of left as .part by the default action.
+    rclpy.try_shutdown()
+
+
 def main(args=None) -> int:
-    """Run the node until SIGINT/SIGTERM (exit 0); a bad configuration exits 2.
+    """Run the node until SIGINT/SIGTERM/SIGHUP (exit 0); a bad configuration exits 2.
 
     SIGINT/SIGTERM shut the rclpy context down from a signal handler, at any point of the
     start-up (certification) or of a callback; the rcl call that runs next then fails
     (``RCLError``: context is not valid, failed to create timer, failed to publish). Any
-    exception raised once the context is no longer ok is therefore a clean shutdown.
+    exception raised once the context is no longer ok is therefore a clean shutdown. SIGHUP
+    does the same from a Python handler (within a status period while idle).
     """
     rclpy.init(args=args)
+    try:
+        signal.signal(signal.SIGHUP, _on_hangup)
+    except ValueError:  # not the main thread (embedded): leave the signal alone
+        pass
     node = None
     code = EXIT_OK
     try:

@@ -214,11 +214,18 @@ class EventRecorder:
         self.error: str | None = None
         #: Violations reported to :meth:`trigger` over the recorder's life.
         self.violations = 0
+        #: Unfinished files of this loop found at start (a run killed while writing),
+        #: oldest first: ``mati recover FILE`` restores each; the recorder leaves them alone.
+        self.stale_parts: tuple[Path, ...] = ()
         if mode != 'off':
             try:
                 self.directory.mkdir(parents=True, exist_ok=True)
                 if not os.access(self.directory, os.W_OK | os.X_OK):
                     raise PermissionError(f'{self.directory} is not writable')
+                own = _own_pattern(safe)
+                self.stale_parts = tuple(sorted(
+                    path for path in self.directory.glob('*.mcap.part')
+                    if own.fullmatch(path.name.removesuffix('.part'))))
             except OSError as exc:
                 self._fail(exc)
 

@@ -29,6 +29,8 @@ def _config(tmp_path):
     ('post_trigger_s', 'abc', "post_trigger_s must be a finite number, found 'abc'"),
     ('max_log_bytes', '0', 'max_log_bytes must be > 0'),
     ('max_log_bytes', '-1e9', 'max_log_bytes must be > 0'),
+    ('split_bytes', '0', 'split_bytes must be > 0'),
+    ('split_bytes', '0.5', 'split_bytes must be >= 1'),
     ('record', 'sometimes', "record must be 'events', 'all' or 'off', found 'sometimes'"),
     ('log_dir', "''", 'log_dir is empty'),
     ('config', "''", 'config is empty'),

@@ -215,10 +215,11 @@ def wait_for(predicate, timeout: float, what: str):
     raise TimeoutError(what)
 
 
-def check_round_trip(path: Path, sender: Sender) -> McapFile:
+def check_round_trip(path: Path, sender: Sender, require_loop: bool = True) -> McapFile:
     """Check a file against what was sent: bytes, rosbag2 format, times, both readers.
 
-    Returns the parsed file; every loop message in it must be one the probe sent.
+    Returns the parsed file; every loop message in it must be one the probe sent, and there
+    must be some unless ``require_loop`` is false (a split file may hold statuses only).
     """
     bag = read_mcap(path)
     sent = sender.by_frame()
@@ -227,7 +228,8 @@ def check_round_trip(path: Path, sender: Sender) -> McapFile:
     for name, (encoding, text) in bag.schemas.items():
         assert encoding == 'ros2msg' and text.strip(), name
         assert re.fullmatch(r'[a-z_]+/msg/[A-Za-z0-9]+', name), name
-    assert 'builtin_interfaces/Time' in bag.schemas['std_msgs/msg/Header'][1]
+    if 'std_msgs/msg/Header' in bag.schemas:  # (a split file may hold statuses only)
+        assert 'builtin_interfaces/Time' in bag.schemas['std_msgs/msg/Header'][1]
     if 'geometry_msgs/msg/PointStamped' in bag.schemas:
         text = bag.schemas['geometry_msgs/msg/PointStamped'][1]
         assert 'MSG: std_msgs/Header' in text and 'MSG: geometry_msgs/Point' in text
@@ -242,7 +244,7 @@ def check_round_trip(path: Path, sender: Sender) -> McapFile:
             assert profile['reliability'] in ('reliable', 'best_effort')
             assert profile['durability'] in ('volatile', 'transient_local')
     loop_records = [r for r in bag.records if r.topic in TOPICS]
-    assert loop_records, f'{path}: no loop messages'
+    assert loop_records or not require_loop, f'{path}: no loop messages'
     for record in loop_records:
         item = sent[_header(record.decoded).frame_id]
         # Byte-identical to what was published, and decoded to the same field values.
@@ -402,6 +404,39 @@ def test_record_all_round_trip(session):
           f'{len(loop_records)} loop messages, {len(statuses)} statuses')
 
 
+def test_record_all_splits_at_split_bytes(session):
+    proc, probe, sender, directory = session(record='all', split_bytes=2000)
+    sender.stream(1.5)
+    out = stop_node(proc)
+    assert proc.returncode == 0, out
+    files = finished_files(directory, ALL_NAME)
+    assert len(files) >= 3 and part_files(directory) == [], files
+    names = [ALL_NAME.match(p.name) for p in files]
+    assert len({m.group(1) for m in names}) == 1   # one recording, numbered files
+    assert sorted(int(m.group(2)) for m in names) == list(range(len(files)))
+    files.sort(key=lambda p: int(ALL_NAME.match(p.name).group(2)))
+    # Every message in exactly one file, in order, none lost at a split.
+    records = [r for path in files for r in check_round_trip(path, sender, False).records
+               if r.topic in TOPICS]
+    assert _sent_index(sender, records) == list(range(len(sender.sent)))
+
+
+def test_unfinished_files_of_an_earlier_run_are_reported_and_kept(session, tmp_path):
+    log_dir = tmp_path / 'logs'
+    (log_dir / LOOP).mkdir(parents=True)
+    stale = log_dir / LOOP / '20261201T101010.000Z_lp.mcap.part'
+    stale.write_bytes(b'\x89MCAP0\r\n')
+    foreign = log_dir / LOOP / 'mine.mcap.part'      # not the recorder's: not named
+    foreign.write_bytes(b'')
+    proc, probe, sender, directory = session(log_dir=log_dir)
+    out = stop_node(proc)
+    assert proc.returncode == 0, out
+    lines = [line for line in out.splitlines() if 'unfinished evidence file' in line]
+    assert len(lines) == 1 and '1 unfinished' in lines[0], out
+    assert f'mati recover {stale}' in lines[0] and 'mine.mcap.part' not in lines[0]
+    assert stale.read_bytes() == b'\x89MCAP0\r\n' and foreign.exists()
+
+
 def test_offered_qos_of_the_publishers_in_channel_metadata(session):
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
@@ -425,7 +460,7 @@ def test_offered_qos_of_the_publishers_in_channel_metadata(session):
     assert len(read_rosbags(finished_files(directory, ALL_NAME)[0])) == len(bag.records)
 
 
-@pytest.mark.parametrize('sig', [signal.SIGTERM, signal.SIGINT])
+@pytest.mark.parametrize('sig', [signal.SIGTERM, signal.SIGINT, signal.SIGHUP])
 def test_stop_in_a_post_window_finishes_the_file(session, sig):
     proc, probe, sender, directory = session(pre_trigger_s=0.5, post_trigger_s=20.0)
     sender.stream(0.6)
