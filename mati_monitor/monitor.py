@@ -40,7 +40,9 @@ Levels
   ended it (a silence keeps ``ERROR`` for as long as it lasts).
 - ``WARN``: an interval ``>= warn_ratio * MATI`` (rounded to the nearest ns) latched for the
   same ``error_hold_ns`` — so that a single near miss at 5 kHz is still visible on a 1 Hz
-  diagnostics display — or a silence in progress that has reached that threshold.
+  diagnostics display — or a silence in progress that has reached that threshold; with
+  ``rr_order``, also a transmission out of the round-robin order (latched alike: the RR
+  certificate assumes the order).
 - ``OK`` otherwise.
 
 One gap counts as one violation: when a silence has been reported and the transmission that
@@ -933,9 +935,11 @@ class LoopMonitor:
             error_until = np.maximum(np.maximum.accumulate(
                 np.where(erroring, sent + hold, _NEVER)), error_until)
         warn_until = self._warn_until
-        if any_warning:
+        latch_warn = warning if order_error is None else warning | order_error
+        any_latch = any_warning or (order_error is not None and bool(order_error.any()))
+        if any_latch:
             warn_until = np.maximum(np.maximum.accumulate(
-                np.where(warning, sent + hold, _NEVER)), warn_until)
+                np.where(latch_warn, sent + hold, _NEVER)), warn_until)
         if self._clock <= sent[0]:
             clock = sent  # the usual case: no silence check ran ahead of the stamps
             is_error = clock < error_until
@@ -963,8 +967,10 @@ class LoopMonitor:
             stamp = int(sent[at])
             chan = channels[int(senders[at])]
             if order_error is not None and order_error[at]:
-                events.append(OrderError(name, stamp, chan.node, self._rr[int(expected[at])],
-                                         chan.name))
+                event = OrderError(name, stamp, chan.node, self._rr[int(expected[at])],
+                                   chan.name)
+                self._last_warn = event
+                events.append(event)
             if erroring[at] or warning[at]:
                 prev_stamp, interval = int(before[at]), int(intervals[at])
                 prev_name = channels[int(senders[at - 1]) if at else last_ch].name
@@ -997,6 +1003,7 @@ class LoopMonitor:
             self._error_until = int(error_until[-1])
         if any_warning:
             self._warnings += int(np.count_nonzero(warning))
+        if any_latch:
             self._warn_until = int(warn_until[-1])
         if order_error is not None:
             self._order_errors += int(np.count_nonzero(order_error))
@@ -1089,6 +1096,11 @@ class LoopMonitor:
             return events
         self._order_errors += 1
         event = OrderError(self.name, stamp_ns, chan.node, self._rr[expected], chan.name)
+        # The RR certificate assumes the order: a broken one is a WARN, latched like a near
+        # miss (it is no proof that the MATI was exceeded, only that it may not apply).
+        self._last_warn = event
+        if stamp_ns + self._hold > self._warn_until:
+            self._warn_until = stamp_ns + self._hold
         if events is None:
             return [event]
         events.append(event)
@@ -1286,6 +1298,11 @@ class LoopMonitor:
                 return (f'WARN: silent for {_secs(gap)} s >= {self.settings.warn_ratio:g} '
                         f'x {mati} since {format_stamp(newest)}')
             event = self._last_warn
+            if isinstance(event, OrderError):
+                return (f'WARN: round-robin order broken at {format_stamp(event.stamp_ns)}: '
+                        f'node {event.node} sent on {event.channel}, node '
+                        f'{event.expected_node} was due (the RR certificate assumes the '
+                        f'order); {self._order_errors} order error(s) in total')
             return (f'WARN: interval {_secs(event.interval_ns)} s >= '
                     f'{self.settings.warn_ratio:g} x {mati} at {format_stamp(event.stamp_ns)}')
         if self._intervals.max is None:

@@ -249,7 +249,10 @@ def test_monitor_for_round_robin_checks_sorted_nodes(tmp_path):
     events += mon.flush()
     errors = [e for e in events if isinstance(e, OrderError)]
     assert [(e.node, e.expected_node, e.channel) for e in errors] == [(2, 1, '/n2')]
-    assert mon.status(NS_PER_S).level is Level.OK
+    # WARN while the order error is latched (error_hold_ns = 5), OK after.
+    late = NS_PER_S + 40_000_000
+    assert mon.status(late).level is Level.WARN
+    assert mon.status(late + 5).level is Level.OK
 
 
 def test_monitor_for_other_protocols_skip_the_order_check(tmp_path):

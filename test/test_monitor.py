@@ -462,6 +462,23 @@ def test_round_robin_order_errors():
     assert mon.status(T0).order_errors == 2
 
 
+def test_round_robin_order_error_is_a_latched_warn():
+    mon = _monitor(channels=2, rr_order=(0, 1), error_hold_ns=100 * MS)
+    for i, node in enumerate([0, 1, 0, 1]):
+        mon.observe(T0 + i * 10 * MS, node, T0 + i * 10 * MS)
+    assert mon.status(T0 + 30 * MS).level is Level.OK
+    events = mon.observe(T0 + 40 * MS, 1, T0 + 40 * MS)        # node 1 twice: 0 was due
+    assert LevelChange('loop', Level.OK, Level.WARN, T0 + 40 * MS) in events
+    status = mon.status(T0 + 45 * MS)
+    assert status.level is Level.WARN and status.warnings == 0 and status.order_errors == 1
+    assert 'round-robin order broken' in status.message and 'node 0 was due' in status.message
+    for i, node in enumerate([0, 1, 0, 1, 0, 1, 0, 1, 0, 1, 0, 1, 0, 1]):
+        stamp = T0 + (50 + 10 * i) * MS
+        mon.observe(stamp, node, stamp)                          # in turn again
+    assert mon.status(T0 + 180 * MS).level is Level.OK          # the latch ran out
+    assert mon.status(T0 + 180 * MS).order_errors == 1
+
+
 def test_round_robin_shared_stamp_is_one_transmission():
     specs = [ChannelSpec('/x', 0), ChannelSpec('/x_copy', 0), ChannelSpec('/y', 1)]
     mon = LoopMonitor('rr', specs, MonitorSettings(mati_ns=MATI, rr_order=(0, 1)))

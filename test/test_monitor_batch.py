@@ -299,7 +299,8 @@ def test_example_events_and_bad_input():
         Violation('interval', 'loop', 1300, 1140, 160, 100, '/b', '/a'),
         LevelChange('loop', Level.WARN, Level.ERROR, 1300),
         OrderError('loop', 1350, 1, 0, '/b'),
-        LevelChange('loop', Level.ERROR, Level.OK, 1350),
+        # The error latch ends at 1350; the order error latches WARN from there.
+        LevelChange('loop', Level.ERROR, Level.WARN, 1350),
         TimeReset('loop', 100, 1350, 1250, '/a'))
     assert used.tolist() == [True, True, False, True, True, False, False, True, False, True]
     status = mon.status(100)
