@@ -9,6 +9,7 @@ One YAML file (read with ``yaml.safe_load`` only) drives both the node and offli
         mati: null                      # optional fixed MATI in seconds, skips certification
         warn_ratio: 0.8                 # default 0.8
         reorder_window: 0.0             # seconds arrivals may be held to merge, default 0
+        rr_order: [1, 0]                # round robin only: the nodes' turn (default ascending)
         channels:
           - {topic: /plant/x1, type: std_msgs/msg/Header, node: 0, stamp: header}
           - {topic: /plant/x2, node: 1} # type from the ROS graph; stamp defaults to header
@@ -35,7 +36,8 @@ __all__ = ['ChannelConfig', 'LoopConfig', 'load_loops', 'parse_loops', 'monitor_
 STAMP_SOURCES = ('header', 'receive')
 
 _TOP_KEYS = {'loops'}
-_LOOP_KEYS = {'name', 'model', 'delta', 'mati', 'warn_ratio', 'reorder_window', 'channels'}
+_LOOP_KEYS = {'name', 'model', 'delta', 'mati', 'warn_ratio', 'reorder_window', 'rr_order',
+              'channels'}
 _CHANNEL_KEYS = {'topic', 'type', 'node', 'stamp'}
 
 # rcl/rmw topic name rules without substitutions: tokens of [A-Za-z0-9_] not starting with a
@@ -92,6 +94,9 @@ class LoopConfig:
         The loop's topics, at least one, topics unique.
     reorder_window_s : float
         Seconds an arrival may be held to merge stamps across channels (>= 0).
+    rr_order : tuple of int or None
+        For a round-robin loop, the cyclic order in which the nodes send (each node once);
+        None means ascending node index.
     """
 
     name: str
@@ -101,6 +106,7 @@ class LoopConfig:
     warn_ratio: float
     channels: tuple[ChannelConfig, ...]
     reorder_window_s: float = 0.0
+    rr_order: tuple[int, ...] | None = None
 
     @property
     def nodes(self) -> tuple[int, ...]:
@@ -218,8 +224,18 @@ def _loop(data: Any, index: int, source: str, base: Path | None) -> LoopConfig:
         if chan.topic in seen:
             raise ConfigError(f'{where}: channels[{i}].topic: {chan.topic!r} is listed twice')
         seen.add(chan.topic)
+    rr_order = data.get('rr_order')
+    if rr_order is not None:
+        nodes = sorted({chan.node for chan in channels})
+        if not isinstance(rr_order, list) or \
+                any(isinstance(n, bool) or not isinstance(n, int) for n in rr_order) or \
+                sorted(rr_order) != nodes:
+            raise ConfigError(f'{where}: rr_order must list each node of the channels '
+                              f'{nodes} once, found {rr_order!r}')
+        rr_order = tuple(rr_order)
     return LoopConfig(name=name, model_path=model_path, delta=delta, mati_s=mati_s,
-                      warn_ratio=warn_ratio, channels=channels, reorder_window_s=window)
+                      warn_ratio=warn_ratio, channels=channels, reorder_window_s=window,
+                      rr_order=rr_order)
 
 
 def parse_loops(data: Any, source: str = 'loop config',
@@ -305,7 +321,9 @@ def monitor_for(loop_cfg: LoopConfig, mati_ns: int, protocol_name: str | None = 
         The MATI to check (certified, or ``loop_cfg.mati_s`` in ns).
     protocol_name : str, optional
         The scheduling protocol; for round robin (``'RR'``, ``'round-robin'``, any case) the
-        order of nodes is checked, expected to cycle through the sorted node indices.
+        order of nodes is checked, expected to cycle through ``loop_cfg.rr_order`` (default:
+        the sorted node indices). An explicit ``rr_order`` is also checked when the protocol
+        is unknown (a fixed MATI) or custom, and refused with TOD or sampled data.
     error_hold_ns : int, optional
         How long ERROR and WARN stay latched.
     reset_threshold_ns : int, optional
@@ -318,12 +336,18 @@ def monitor_for(loop_cfg: LoopConfig, mati_ns: int, protocol_name: str | None = 
     Raises
     ------
     ConfigError
-        If a setting is out of range.
+        If a setting is out of range, or ``rr_order`` is given for a protocol other than
+        round robin.
     """
-    rr_order = None
-    if protocol_name is not None and \
-            protocol_name.strip().lower().replace('_', '-') in ('rr', 'round-robin'):
-        rr_order = loop_cfg.nodes
+    is_rr = protocol_name is not None and \
+        protocol_name.strip().lower().replace('_', '-') in ('rr', 'round-robin')
+    if loop_cfg.rr_order is not None and protocol_name is not None and not is_rr \
+            and protocol_name != 'custom':
+        raise ConfigError(f'loop {loop_cfg.name}: rr_order is given, but the protocol of its '
+                          f'model is {protocol_name}, not round robin')
+    # Given explicitly, the order is checked even with a fixed MATI (no model, no protocol).
+    rr_order = loop_cfg.rr_order if loop_cfg.rr_order is not None else \
+        (loop_cfg.nodes if is_rr else None)
     settings = MonitorSettings(
         mati_ns=mati_ns, warn_ratio=loop_cfg.warn_ratio, error_hold_ns=error_hold_ns,
         reorder_window_ns=round(loop_cfg.reorder_window_s * NS_PER_S),

@@ -255,6 +255,30 @@ def test_monitor_for_round_robin_checks_sorted_nodes(tmp_path):
     assert mon.status(late + 5).level is Level.OK
 
 
+def test_rr_order_sets_the_turn_and_is_validated(tmp_path):
+    text = ('loops:\n  - name: rr\n    mati: 0.1\n    rr_order: {order}\n    channels:\n'
+            '      - {{topic: /a, node: 0}}\n      - {{topic: /b, node: 1}}\n'
+            '      - {{topic: /c, node: 2}}\n')
+    (loop,) = load_loops(_write(tmp_path, text.format(order='[2, 0, 1]')))
+    assert loop.rr_order == (2, 0, 1)
+    for protocol in ('RR', None, 'custom'):    # explicit: checked without a model too
+        mon = monitor_for(loop, 100_000_000, protocol)
+        assert mon.settings.rr_order == (2, 0, 1)
+        events = []
+        for i, index in enumerate([2, 0, 1, 2, 0, 1, 0]):   # the last: 2 was due
+            stamp = NS_PER_S + i * 1_000_000
+            events += mon.observe(stamp, index, stamp)
+        assert [(e.node, e.expected_node) for e in events if isinstance(e, OrderError)] \
+            == [(0, 2)]
+    with pytest.raises(ConfigError, match='rr_order is given, but the protocol of its model '
+                                          'is TOD'):
+        monitor_for(loop, 100_000_000, 'TOD')
+    for bad in ('[0, 1]', '[0, 1, 1, 2]', '[0, 1, 3]', '2', '[0, true, 2]'):
+        with pytest.raises(ConfigError, match=r"loop 'rr': rr_order must list each node of "
+                                              r'the channels \[0, 1, 2\] once'):
+            load_loops(_write(tmp_path, text.format(order=bad)))
+
+
 def test_monitor_for_other_protocols_skip_the_order_check(tmp_path):
     path = _write(tmp_path, 'loops:\n  - {name: t, mati: 0.1, channels: '
                             '[{topic: /a, node: 0}, {topic: /b, node: 1}]}\n')
