@@ -20,7 +20,8 @@ and the field, e.g. ``loops.yaml: loop 'example2': channels[1].topic: ...``.
 
 import math
 import re
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, Literal
 
@@ -29,7 +30,8 @@ from mati_monitor.monitor import NS_PER_S, ChannelSpec, LoopMonitor, MonitorSett
 from mati_monitor.yamlfile import read_yaml
 
 __all__ = ['ChannelConfig', 'LoopConfig', 'load_loops', 'parse_loops', 'monitor_for',
-           'STAMP_SOURCES', 'is_valid_topic_name', 'is_valid_msg_type']
+           'resolve_topics', 'root_topic_name', 'STAMP_SOURCES', 'is_valid_topic_name',
+           'is_valid_msg_type']
 
 #: Where a channel's transmission time comes from: the message's ``std_msgs/Header`` stamp, or
 #: the time the monitor received it.
@@ -302,6 +304,41 @@ def load_loops(path: str | Path) -> tuple[LoopConfig, ...]:
     path = Path(path)
     data = read_yaml(path, 'loop config file', ConfigError)
     return parse_loops(data, str(path), path.absolute().parent)
+
+
+def root_topic_name(topic: str, node_name: str = 'mati_monitor') -> str:
+    """The fully qualified name of ``topic`` for a node ``node_name`` in the root namespace.
+
+    What ``mati replay`` takes a relative (``x``) or private (``~/x``) name of the config for:
+    the topic the node would subscribe to when started without namespace or remapping.
+    """
+    if topic == '~':
+        return '/' + node_name
+    if topic.startswith('~/'):
+        return f'/{node_name}/{topic[2:]}'
+    return topic if topic.startswith('/') else '/' + topic
+
+
+def resolve_topics(loop_cfg: LoopConfig, resolve: Callable[[str], str]) -> LoopConfig:
+    """The loop with each channel's topic replaced by ``resolve(topic)``.
+
+    ``resolve`` gives the fully qualified name (the node's ``resolve_topic_name``, or
+    :func:`root_topic_name` offline), so that the status keys, the evidence files and replay
+    all name a topic as the ROS graph and the bags do.
+
+    Raises
+    ------
+    ConfigError
+        If two channels of the loop now name the same topic (e.g. ``x`` and ``/x``).
+    """
+    channels = tuple(replace(chan, topic=resolve(chan.topic)) for chan in loop_cfg.channels)
+    seen: dict[str, str] = {}
+    for given, chan in zip(loop_cfg.channels, channels, strict=True):
+        if chan.topic in seen:
+            raise ConfigError(f'loop {loop_cfg.name}: channels {seen[chan.topic]!r} and '
+                              f'{given.topic!r} are both the topic {chan.topic}')
+        seen[chan.topic] = given.topic
+    return replace(loop_cfg, channels=channels)
 
 
 def _one_line(text: str | None) -> str:

@@ -34,7 +34,7 @@ from rclpy.serialization import serialize_message
 from mati_monitor.cdr import MalformedMessage, header_stamp_ns
 from mati_monitor.diagnostics import status_report
 from mati_monitor.errors import EXIT_OK, EXIT_USAGE, ConfigError, MatiError
-from mati_monitor.loops import load_loops, monitor_for
+from mati_monitor.loops import load_loops, monitor_for, resolve_topics
 from mati_monitor.monitor import (
     NS_PER_S,
     GapClosed,
@@ -173,13 +173,17 @@ class MatiMonitorNode(Node):
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._mati_subscriptions = []
         config = self._params['config']
-        self._status_topic = self.get_parameter('status_topic').value
+        # Fully qualified, as recorded in the evidence files.
+        self._status_topic = self.resolve_topic_name(self._params['status_topic'])
         self._status_pub = self.create_publisher(DiagnosticArray, self._status_topic,
                                                  STATUS_QOS)
         self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', STATUS_QOS)
         error_hold_ns = round(self._params['error_hold_s'] * NS_PER_S)
         use_cache = self.get_parameter('use_certificate_cache').value
         for loop_cfg in load_loops(config):
+            # Relative and private names as this node subscribes to them (namespace, remaps):
+            # the status keys, logs and evidence files then name the topics of the graph.
+            loop_cfg = resolve_topics(loop_cfg, self.resolve_topic_name)
             stamps = {chan.stamp for chan in loop_cfg.channels}
             if len(stamps) > 1:
                 raise ConfigError(f'loop {loop_cfg.name}: all channels of a loop must use the '
@@ -388,8 +392,7 @@ class MatiMonitorNode(Node):
     def _discover(self) -> None:
         known = dict(self.get_topic_names_and_types())
         for loop in self._loops:
-            for index, topic in list(loop.pending.items()):
-                name = self.resolve_topic_name(topic)
+            for index, name in list(loop.pending.items()):
                 types = known.get(name)
                 if not types:
                     continue
@@ -405,10 +408,10 @@ class MatiMonitorNode(Node):
                     # of a wrong type must not stop the monitoring of the other channels.
                     # The channel stays unsubscribed; /mati_status tells why.
                     reason = _one_line(exc)
-                    prefix = f'loop {loop.plan.config.name}: channel {topic}: '
+                    prefix = f'loop {loop.plan.config.name}: channel {name}: '
                     reason = reason.removeprefix(prefix)
                     loop.failed[index] = reason
-                    self.get_logger().error(f'loop {loop.plan.config.name}: channel {topic} '
+                    self.get_logger().error(f'loop {loop.plan.config.name}: channel {name} '
                                             f'not monitored: {reason}')
         if not any(loop.pending for loop in self._loops) and \
                 getattr(self, '_discovery_timer', None) is not None:

@@ -38,7 +38,14 @@ from pathlib import Path
 import numpy as np
 
 from mati_monitor.errors import EXIT_OK, EXIT_VIOLATIONS, BagError, ConfigError, MatiError
-from mati_monitor.loops import STAMP_SOURCES, LoopConfig, load_loops, monitor_for
+from mati_monitor.loops import (
+    STAMP_SOURCES,
+    LoopConfig,
+    load_loops,
+    monitor_for,
+    resolve_topics,
+    root_topic_name,
+)
 from mati_monitor.monitor import NS_PER_S, LoopStatus, Violation
 from mati_monitor.plan import LoopPlan, plan_loop
 from mati_monitor.plotfile import check_plot_format, check_plot_path
@@ -650,7 +657,9 @@ def run(args: argparse.Namespace) -> int:
 
     if args.plot is not None:
         check_plot_path(args.plot)  # before the work, not after it
-    loops = load_loops(args.config)
+    # A bag names its topics fully; a relative name of the config is taken as the node would
+    # take it in the root namespace.
+    loops = [resolve_topics(loop, root_topic_name) for loop in load_loops(args.config)]
     plans = [plan_loop(loop, use_cache=not args.no_cache) for loop in loops]
     bar: Progress | None = None
 

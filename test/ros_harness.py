@@ -30,11 +30,13 @@ def node_env(domain_id: int, cache_dir: Path) -> dict[str, str]:
     return env
 
 
-def start_node(config: Path, domain_id: int, cache_dir: Path, **params) -> subprocess.Popen:
-    """Start the ``mati_monitor`` console script with ``-p`` parameters."""
+def start_node(config: Path, domain_id: int, cache_dir: Path, ros_args=(),
+               **params) -> subprocess.Popen:
+    """Start the ``mati_monitor`` console script with ``-p`` parameters (and further
+    ``ros_args`` such as ``('-r', '__ns:=/robot')``)."""
     script = Path(sys.executable).with_name('mati_monitor')
     command = [str(script)] if script.exists() else [sys.executable, '-m', 'mati_monitor.node']
-    args = [*command, '--ros-args', '-p', f'config:={config}']
+    args = [*command, '--ros-args', *ros_args, '-p', f'config:={config}']
     for key, value in params.items():
         args += ['-p', f'{key}:={value}']
     return subprocess.Popen(args, env=node_env(domain_id, cache_dir), stdout=subprocess.PIPE,

@@ -13,6 +13,8 @@ from mati_monitor.loops import (
     is_valid_topic_name,
     load_loops,
     monitor_for,
+    resolve_topics,
+    root_topic_name,
 )
 from mati_monitor.monitor import NS_PER_S, Level, OrderError
 
@@ -253,6 +255,28 @@ def test_monitor_for_round_robin_checks_sorted_nodes(tmp_path):
     late = NS_PER_S + 40_000_000
     assert mon.status(late).level is Level.WARN
     assert mon.status(late + 5).level is Level.OK
+
+
+def test_root_topic_names():
+    assert root_topic_name('/a/b') == '/a/b'
+    assert root_topic_name('a/b') == '/a/b'
+    assert root_topic_name('~/x') == '/mati_monitor/x'
+    assert root_topic_name('~') == '/mati_monitor'
+
+
+def test_resolve_topics_keeps_the_rest_and_refuses_a_topic_named_twice(tmp_path):
+    path = _write(tmp_path, 'loops:\n  - name: lp\n    mati: 0.1\n    channels:\n'
+                            '      - {topic: x, node: 0, type: std_msgs/msg/Header}\n'
+                            '      - {topic: ~/y, node: 1, stamp: receive}\n')
+    (loop,) = load_loops(path)
+    resolved = resolve_topics(loop, lambda name: '/robot/' + name.lstrip('~/'))
+    assert [c.topic for c in resolved.channels] == ['/robot/x', '/robot/y']
+    assert [(c.msg_type, c.node, c.stamp) for c in resolved.channels] == \
+        [(c.msg_type, c.node, c.stamp) for c in loop.channels]
+    assert resolved.name == loop.name and resolved.mati_s == loop.mati_s
+    with pytest.raises(ConfigError, match=r"loop lp: channels 'x' and '~/y' are both the "
+                                          r'topic /same'):
+        resolve_topics(loop, lambda name: '/same')
 
 
 def test_rr_order_sets_the_turn_and_is_validated(tmp_path):

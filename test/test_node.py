@@ -360,3 +360,29 @@ def test_status_shows_the_length_of_an_ended_silence(running):
     kv = values(loop_status(msg, 'lp'))
     assert 0.33 < float(kv['last_interval_s']) < 0.6
     assert kv['violations'] == '1'         # one gap, one violation
+
+
+def test_relative_topics_are_named_as_resolved_in_the_namespace(tmp_path):
+    config = tmp_path / 'relative.yaml'
+    config.write_text('loops:\n  - name: lp\n    mati: 0.2\n    channels:\n'
+                      '      - {topic: x1, node: 0, type: std_msgs/msg/Header}\n'
+                      '      - {topic: ~/x2, node: 1, type: geometry_msgs/msg/PointStamped}\n')
+    domain = next_domain_id()
+    proc = start_node(config, domain, tmp_path / 'cache', ros_args=('-r', '__ns:=/robot'),
+                      record='off', status_period=0.25)
+    probe = Probe(domain, {'/robot/x1': 'std_msgs/msg/Header',
+                           '/robot/mati_monitor/x2': 'geometry_msgs/msg/PointStamped'})
+    try:
+        probe.wait_subscribed()     # also: the node names them so in its status
+        _stream(probe, 6, 0.03, topics=('/robot/x1', '/robot/mati_monitor/x2'))
+        _, msg = probe.wait_status(
+            lambda m: loop_status(m, 'lp') is not None
+            and int(values(loop_status(m, 'lp'))['transmissions']) >= 6)
+    finally:
+        probe.close()
+        out = stop_node(proc)
+    kv = values(loop_status(msg, 'lp'))
+    assert kv['/robot/x1/messages'] == '3' and kv['/robot/mati_monitor/x2/messages'] == '3'
+    assert proc.returncode == 0, out
+    assert 'subscribed to /robot/x1' in out
+

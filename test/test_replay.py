@@ -167,6 +167,22 @@ def test_clean_bag_exits_0(tmp_path, capsys):
     assert 'verdict: no violation of the MATI in 1 loop(s)' in out
 
 
+def test_relative_config_topics_are_the_root_namespace_topics(tmp_path, capsys):
+    # A bag names its topics fully; `t/x1` in the config is /t/x1, as for a node in the
+    # root namespace.
+    messages = _plan([30 * MS] * 20 + [2 * MATI] + [30 * MS] * 5)
+    bag = _write(tmp_path / 'rel.mcap', messages)
+    code, doc, _ = _json(capsys, bag, '--config', _config(tmp_path, topics=('t/x1', 't/x2')))
+    (loop,) = doc['loops']
+    assert code == 1 and loop['transmissions'] == 27 and len(loop['violations']) == 1
+    assert loop['violations'][0]['topic'] in TOPICS
+    assert [chan['topic'] for chan in loop['channels']] == list(TOPICS)
+    # `x` and `/x` are one topic: refused, not counted twice.
+    assert main(['replay', str(bag), '--config',
+                 str(_config(tmp_path, topics=('t/x1', '/t/x1'), name='twice.yaml'))]) == 2
+    assert 'are both the topic /t/x1' in capsys.readouterr().err
+
+
 def test_json_structure(tmp_path, capsys):
     bag = _write(tmp_path / 'run.mcap', _plan(STEPS))
     _, doc, _ = _json(capsys, bag, '--config', _config(tmp_path))
