@@ -102,8 +102,8 @@ def _format_table(cert) -> str:
     # gives UGAS only (V is not bounded by a quadratic).
     stability = 'UGES' if cert.kind == 'linear' else 'UGAS'
     bound = 'strictly below tau (sampled data)' if cert.protocol['lambda'] == 0 else 'up to tau'
-    lines.append(f'MATI values are in seconds; transmission intervals {bound} keep the loop '
-                 f'{stability}.')
+    lines.append(f'MATI values are in seconds (for rates per second); transmission intervals '
+                 f'{bound} keep the loop {stability}.')
     return '\n'.join(lines)
 
 
