@@ -120,12 +120,35 @@ def _spin_in_thread(context, executor, stop: _Stop) -> threading.Thread:
     return thread
 
 
-def _ros_stop(context, node, executor, thread: threading.Thread | None) -> None:
-    if thread is not None:
-        thread.join(timeout=2.0)
-    executor.shutdown()
-    node.destroy_node()
-    context.try_shutdown()
+#: Seconds the rclpy teardown may take before the process exits without it.
+_TEARDOWN_S = 3.0
+
+
+def _ros_stop(context, node, executor, thread: threading.Thread | None,
+              code: int = EXIT_OK) -> None:
+    """Tear rclpy down; called once the node's results are written.
+
+    The teardown (executor shutdown, node destruction) hangs now and then inside the
+    middleware (seen once, in the RR demo test's controller, in some 20 suite runs). The
+    node's files are finished by then, so after :data:`_TEARDOWN_S` the process says so and
+    exits with ``code`` instead of waiting for the demo to kill it.
+    """
+    name = node.get_name()
+
+    def teardown() -> None:
+        if thread is not None:
+            thread.join(timeout=2.0)
+        executor.shutdown()
+        node.destroy_node()
+        context.try_shutdown()
+
+    worker = threading.Thread(target=teardown, name='teardown', daemon=True)
+    worker.start()
+    worker.join(_TEARDOWN_S)
+    if worker.is_alive():
+        print(f'{name}: the rclpy teardown did not finish within {_TEARDOWN_S:g} s; exiting '
+              'without it (results already written)', flush=True)
+        os._exit(code)
 
 
 def _sleep_until(target_ns: int, stop: _Stop, spin_ns: int = 0) -> bool:
@@ -411,7 +434,7 @@ def run_network(args: argparse.Namespace) -> int:
         print(f'network: {sent} transmissions ({args.protocol}), published at most '
               f'{max_late_ns / 1e6:.3f} ms after their stamps; schedule {args.schedule}',
               flush=True)
-        _ros_stop(context, node, executor, thread)
+        _ros_stop(context, node, executor, thread, code)
     return code
 
 
