@@ -169,6 +169,9 @@ class BagWriter:
         self._channels: dict[str, tuple[int, str, str]] = {}
         self._last_flush = time.monotonic_ns()
         self._finished = False
+        self._footer = False     # summary and footer handed to the stream
+        self._synced = False
+        self._renamed = False
         #: Messages written so far.
         self.message_count = 0
 
@@ -188,7 +191,7 @@ class BagWriter:
     def bytes_written(self) -> int:
         """Size of the file so far, counting the chunk still in memory (uncompressed)."""
         if self._stream is None:
-            return self.path.stat().st_size
+            return (self.path if self._renamed else self.temp_path).stat().st_size
         # mcap's Writer keeps the open chunk private; its size is what a split must count.
         builder = getattr(self._writer, '_Writer__chunk_builder', None)
         return self._stream.tell() + int(getattr(builder, 'count', 0) or 0)
@@ -313,27 +316,48 @@ class BagWriter:
         self._last_flush = time.monotonic_ns()
 
     def finish(self) -> Path:
-        """Write the summary and footer, close the file and rename it to :attr:`path`."""
-        if self._finished:
+        """Write the summary and footer, close the file and rename it to :attr:`path`.
+
+        A call cut short after the footer (an exception in flush, fsync or rename) can be
+        repeated and completes the file; one cut short while the summary was being written
+        leaves the ``.part`` file (for :func:`recover`) and raises :class:`BagError` again.
+        """
+        if self._renamed:
             return self.path
-        self._finished = True
-        stream, self._stream = self._stream, None
-        try:
+        if not self._finished:
+            self._finished = True
             self._writer.finish()
-            stream.flush()
-            if self._fsync:
-                os.fsync(stream.fileno())
-        finally:
-            stream.close()
+            self._footer = True
+        stream = self._stream
+        if stream is not None:
+            if not self._footer:
+                self.abandon()
+                raise BagError(f'{self.temp_path}: finishing was interrupted while the summary '
+                               'was written; mati recover restores the file')
+            try:
+                stream.flush()
+                if self._fsync:
+                    os.fsync(stream.fileno())
+                    self._synced = True
+            finally:
+                self._stream = None
+                stream.close()
+        elif not self._footer:
+            raise BagError(f'{self.temp_path}: the file was abandoned; mati recover restores it')
+        if self._fsync and not self._synced:   # resumed: the close flushed, sync it now
+            with open(self.temp_path, 'rb') as done:
+                os.fsync(done.fileno())
+            self._synced = True
         os.replace(self.temp_path, self.path)
+        self._renamed = True
         return self.path
 
     def abandon(self) -> None:
         """Close the file without finishing it and leave the ``.part`` file for recovery."""
-        if self._finished:
-            return
         self._finished = True
         stream, self._stream = self._stream, None
+        if stream is None:
+            return
         try:
             stream.close()
         except OSError:
@@ -403,9 +427,10 @@ class SplitWriter:
         return writer
 
     def _close_current(self) -> None:
-        writer, self._writer = self._writer, None
+        writer = self._writer
         if writer is not None:
-            path = writer.finish()
+            path = writer.finish()   # kept until renamed: a finish cut short can be repeated
+            self._writer = None
             self.finished_files.append(path)
             if self._on_finish is not None:
                 self._on_finish(path)
@@ -427,9 +452,8 @@ class SplitWriter:
 
     def finish(self) -> list[Path]:
         """Finish the current file; return all finished files."""
-        if not self._finished:
-            self._finished = True
-            self._close_current()
+        self._finished = True
+        self._close_current()
         return list(self.finished_files)
 
     def abandon(self) -> None:

@@ -624,30 +624,54 @@ def _ignore_further_signals() -> None:
             pass
 
 
+#: Whether SIGINT may raise KeyboardInterrupt: only while the node starts.
+_starting = False
+
+
+def _on_interrupt(signum, frame) -> None:
+    # rclpy's own handler shuts the context down and then calls this one. Certification
+    # may take seconds and runs no rcl call, so it is cut short here. Once the node spins,
+    # the shutdown ends the spin after the running callback: a KeyboardInterrupt inside a
+    # callback could cut short the finishing of an evidence file (left complete as .part).
+    if _starting:
+        raise KeyboardInterrupt
+
+
 def _on_hangup(signum, frame) -> None:
     # The terminal went away (ssh dropped, tmux pane closed): stop as on SIGTERM, so that
     # the evidence files are finished instead of left as .part by the default action.
     rclpy.try_shutdown()
+    if _starting:
+        raise KeyboardInterrupt
 
 
 def main(args=None) -> int:
     """Run the node until SIGINT/SIGTERM/SIGHUP (exit 0); a bad configuration exits 2.
 
-    SIGINT/SIGTERM shut the rclpy context down from a signal handler, at any point of the
-    start-up (certification) or of a callback; the rcl call that runs next then fails
+    SIGINT/SIGTERM shut the rclpy context down from rclpy's signal handler, at any point of
+    the start-up (certification) or of a callback; the rcl call that runs next then fails
     (``RCLError``: context is not valid, failed to create timer, failed to publish). Any
     exception raised once the context is no longer ok is therefore a clean shutdown. SIGHUP
-    does the same from a Python handler (within a status period while idle).
+    does the same from a Python handler (within a status period while idle). SIGINT and
+    SIGHUP raise KeyboardInterrupt only during the start-up, to cut certification short; a
+    running callback always ends normally, and then the spin ends.
     """
-    rclpy.init(args=args)
+    global _starting
     try:
+        # Before rclpy.init: rclpy chains its handler to the one installed before it.
+        signal.signal(signal.SIGINT, _on_interrupt)
         signal.signal(signal.SIGHUP, _on_hangup)
-    except ValueError:  # not the main thread (embedded): leave the signal alone
+    except ValueError:  # not the main thread (embedded): leave the signals alone
         pass
+    rclpy.init(args=args)
     node = None
     code = EXIT_OK
     try:
-        node = MatiMonitorNode()
+        _starting = True
+        try:
+            node = MatiMonitorNode()
+        finally:
+            _starting = False
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         _ignore_further_signals()

@@ -362,14 +362,18 @@ class EventRecorder:
         writer = self._writer
         if writer is None:
             return
-        writer.add_metadata(EVENT_METADATA, {
-            'loop': self.loop, 'violations': self._violations,
-            'violations_not_recorded': max(0, self._violations - self._max_records),
-            'window_start_ns': self._window_start, 'window_end_ns': self._window_end,
-            'messages': writer.message_count,
-        })
+        if not writer.finished:
+            writer.add_metadata(EVENT_METADATA, {
+                'loop': self.loop, 'violations': self._violations,
+                'violations_not_recorded': max(0, self._violations - self._max_records),
+                'window_start_ns': self._window_start, 'window_end_ns': self._window_end,
+                'messages': writer.message_count,
+            })
+        # Forgotten only once renamed: a finish cut short is completed by the next call
+        # (close() on shutdown) instead of leaving a complete file as .part.
+        path = writer.finish()
         self._writer = None
-        self._on_finished(writer.finish())
+        self._on_finished(path)
 
     def _on_finished(self, path: Path) -> None:
         self._finished.append(path)

@@ -544,3 +544,50 @@ def test_qos_for_gives_each_channel_its_publishers_profile(tmp_path):
                for topic in bag.topics}
     assert qos == {'/known': offered, '/unknown': offered_qos_yaml(),
                    '/broken': offered_qos_yaml()}
+
+
+def test_finish_cut_short_after_the_footer_completes_on_the_next_call(tmp_path, monkeypatch):
+    path = tmp_path / 'cut.mcap'
+    writer = BagWriter(path, fsync=True)
+    messages = _sample(20)
+    for item in messages:
+        writer.add_message(*item)
+    real_fsync, calls = os.fsync, []
+
+    def interrupted(fd):
+        calls.append(fd)
+        if len(calls) == 1:
+            raise KeyboardInterrupt   # Ctrl-C while the finished file is synced
+        real_fsync(fd)
+
+    monkeypatch.setattr(os, 'fsync', interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        writer.finish()
+    assert writer.finished and writer.temp_path.exists() and not path.exists()
+    assert writer.finish() == path               # resumed: synced, renamed
+    assert len(calls) == 2 and path.exists() and not writer.temp_path.exists()
+    assert writer.finish() == path               # and idempotent
+    with open(path, 'rb') as stream:
+        assert make_reader(stream).get_summary().statistics.message_count == len(messages)
+
+
+def test_finish_cut_short_in_the_summary_leaves_a_recoverable_part(tmp_path):
+    path = tmp_path / 'cut.mcap'
+    writer = BagWriter(path)
+    messages = _sample(20)
+    for item in messages:
+        writer.add_message(*item)
+    writer.flush()
+
+    def interrupted():
+        raise KeyboardInterrupt
+
+    writer._writer.finish = interrupted
+    with pytest.raises(KeyboardInterrupt):
+        writer.finish()
+    with pytest.raises(BagError, match='interrupted while the summary was written; mati '
+                                       'recover restores the file'):
+        writer.finish()
+    assert writer.temp_path.exists() and not path.exists()
+    assert recover(writer.temp_path).messages == len(messages)
+

@@ -252,6 +252,30 @@ def test_disk_full_while_recording(tmp_path, monkeypatch):
     assert rec.close() == []
 
 
+def test_a_finish_cut_short_is_completed_by_close(tmp_path, monkeypatch):
+    rec = EventRecorder('arm', tmp_path, pre_trigger_ns=100 * MS, post_trigger_ns=200 * MS)
+    _run(rec, T0, T0 + 200 * MS)
+    rec.trigger(_violation(T0 + 200 * MS), T0 + 200 * MS)
+    _run(rec, T0 + 200 * MS, T0 + 300 * MS)
+    assert rec.recording
+    # Ctrl-C lands while poll() renames the finished file: close() must still complete it,
+    # not leave a complete file behind as .part.
+    real_replace = os.replace
+
+    def interrupted(src, dst):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(os, 'replace', interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        rec.poll(T0 + 500 * MS)
+    monkeypatch.setattr(os, 'replace', real_replace)
+    (path,) = rec.close()
+    assert path.exists() and list(path.parent.glob('*.part')) == []
+    with open_bag(path) as bag:
+        assert len(bag.metadata(EVENT_METADATA)) == 1
+        assert len(bag.metadata(VIOLATION_METADATA)) == 1
+
+
 def test_mode_all_records_everything_in_split_files(tmp_path):
     rec = EventRecorder('arm', tmp_path, mode='all', split_bytes=4000)
     times = _run(rec, T0, T0 + 2000 * MS)

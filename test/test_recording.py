@@ -477,7 +477,11 @@ def test_stop_in_a_post_window_finishes_the_file(session, sig):
     assert f'evidence written: {files[0]}' in out
     bag = check_round_trip(files[0], sender)
     events = [data for name, data in bag.metadata if name == 'mati_event']
-    assert len(events) == 1 and events[0]['violations'] == '1'
+    # One planned gap; a loaded machine may stall this process past the MATI once more,
+    # and such a gap (it is in the stamps) is a violation too.
+    stamps = [item.stamp_ns for item in sender.sent]
+    gaps = sum(b - a > MATI * NS for a, b in zip(stamps, stamps[1:], strict=False))
+    assert gaps >= 1 and len(events) == 1 and events[0]['violations'] == str(gaps)
     loop_records = [r for r in bag.records if r.topic in TOPICS]
     # Up to the messages just before the signal (the last one left 50 ms before it).
     assert _sent_index(sender, loop_records)[-1] >= len(sender.sent) - 3
