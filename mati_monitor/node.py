@@ -171,7 +171,6 @@ class MatiMonitorNode(Node):
         self._params = self._validate_parameters()
         self._warn_undeclared_overrides()
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
-        self._mati_subscriptions = []
         config = self._params['config']
         # Fully qualified, as recorded in the evidence files.
         self._status_topic = self.resolve_topic_name(self._params['status_topic'])
@@ -382,10 +381,8 @@ class MatiMonitorNode(Node):
                               f'{msg_type} without a header; use stamp: receive')
         full_type = msg_type if msg_type.count('/') == 2 else msg_type.replace('/', '/msg/')
         callback = self._make_callback(loop, index, chan.topic, full_type, use_header)
-        subscription = self.create_subscription(cls, chan.topic, callback, SUBSCRIPTION_QOS,
-                                                raw=True)
-        self._mati_subscriptions.append(subscription)
-        loop.subscriptions[index] = subscription
+        loop.subscriptions[index] = self.create_subscription(
+            cls, chan.topic, callback, SUBSCRIPTION_QOS, raw=True)
         self.get_logger().info(f'loop {loop.plan.config.name}: subscribed to {chan.topic} '
                                f'({full_type}, node {chan.node}, stamp {chan.stamp})')
 
