@@ -700,7 +700,9 @@ class SosProgram:
         ``margin``, ``min_eigenvalue``), ``solver_residual`` (largest coefficient mismatch
         at the solver's gamma), ``residual`` (the same at the checked gamma, inflation
         included: what :math:`R` absorbs), ``residual_bound`` (largest row sum of
-        :math:`|R|`), ``proof`` and ``grid_check``; a failed solve only ``reason``.
+        :math:`|R|`), ``proof``, ``grid_check`` and ``time_scale`` (:attr:`omega`; the Gram
+        data and residuals are in the program's time unit, all else in the loop's); a failed
+        solve only ``reason``.
         """
         if isinstance(k, bool) or not (isinstance(k, numbers.Real) and 0.0 <= k < 1.0):
             raise ValueError(f'k must be in [0, 1), found {k!r}')
