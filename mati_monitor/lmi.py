@@ -171,6 +171,12 @@ class LmiProgram:
         Supplies :math:`M_W`, :math:`\\underline{\\alpha}_W` and :math:`\\lambda`.
     solver : str
         cvxpy solver name; Clarabel (interior point) by default.
+
+    Attributes
+    ----------
+    omega : float
+        The rate the program is solved in (:func:`time_scale`); ``P`` and ``gamma2`` of the
+        returned points are in the loop's own unit.
     """
 
     def __init__(self, ncs: LinearNCS, protocol: Protocol, solver: str = 'CLARABEL') -> None:
