@@ -180,21 +180,22 @@ def _duration(text: str) -> float:
     return value
 
 
-def _seed(text: str) -> int:
+def _integer(text: str) -> int:
     try:
-        value = int(text)
+        return int(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f'expected an integer, found {text!r}') from None
+
+
+def _seed(text: str) -> int:
+    value = _integer(text)
     if value < 0:
         raise argparse.ArgumentTypeError(f'the seed must be >= 0, found {text!r}')
     return value
 
 
 def _domain(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f'expected an integer, found {text!r}') from None
+    value = _integer(text)
     if not 0 <= value <= 232:
         raise argparse.ArgumentTypeError(f'ROS_DOMAIN_ID must be in 0..232, found {text!r}')
     return value
