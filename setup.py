@@ -40,8 +40,8 @@ setup(
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
-            'mati = mati_monitor.cli:main',
-            'mati_monitor = mati_monitor.node:main',
+            'mati = mati_monitor.cli.main:main',
+            'mati_monitor = mati_monitor.ros.node:main',
         ],
     },
 )

@@ -16,10 +16,10 @@ from pathlib import Path
 
 import yaml
 
-from mati_monitor.polynomial import parse_polynomial_section
-from mati_monitor.protocol import make_protocol
-from mati_monitor.search import search_k
-from mati_monitor.sos import SosProgram
+from mati_monitor.certify.polynomial import parse_polynomial_section
+from mati_monitor.certify.protocol import make_protocol
+from mati_monitor.certify.search import search_k
+from mati_monitor.certify.sos import SosProgram
 
 MODEL = Path(__file__).resolve().parents[1] / 'config' / 'example1.yaml'
 DELTA = 0.1

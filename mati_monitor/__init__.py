@@ -2,7 +2,7 @@
 
 The core modules (model loading, protocols, the bound, LMI/SOS certificates, the interval
 monitor, MCAP writing and reading) import neither rclpy nor any ROS message package; only
-``mati_monitor.node`` and the demo do. Importing this package therefore stays cheap.
+``mati_monitor.ros.node`` and the demo do. Importing this package therefore stays cheap.
 """
 
 __version__ = '0.1.0'

@@ -8,8 +8,9 @@ and rqt_robot_monitor / Foxglove show them as they are.
 from collections.abc import Mapping
 from dataclasses import dataclass
 
-from mati_monitor.monitor import NS_PER_S, LoopStatus
+from mati_monitor.monitor.core import LoopStatus
 from mati_monitor.plan import LoopPlan
+from mati_monitor.units import NS_PER_S
 
 __all__ = ['StatusReport', 'status_report', 'STATUS_PREFIX']
 
@@ -38,7 +39,7 @@ def status_report(status: LoopStatus, plan: LoopPlan, note: str | None = None,
     Parameters
     ----------
     status : LoopStatus
-        From :meth:`mati_monitor.monitor.LoopMonitor.status`.
+        From :meth:`mati_monitor.monitor.core.LoopMonitor.status`.
     plan : LoopPlan
         The loop's MATI and its provenance.
     note : str, optional

@@ -26,7 +26,8 @@ from pathlib import Path
 from typing import Any, Literal
 
 from mati_monitor.errors import ConfigError
-from mati_monitor.monitor import NS_PER_S, ChannelSpec, LoopMonitor, MonitorSettings
+from mati_monitor.monitor.core import ChannelSpec, LoopMonitor, MonitorSettings
+from mati_monitor.units import NS_PER_S
 from mati_monitor.yamlfile import read_yaml
 
 __all__ = ['ChannelConfig', 'LoopConfig', 'load_loops', 'parse_loops', 'monitor_for',
@@ -348,7 +349,7 @@ def _one_line(text: str | None) -> str:
 def monitor_for(loop_cfg: LoopConfig, mati_ns: int, protocol_name: str | None = None,
                 error_hold_ns: int = NS_PER_S,
                 reset_threshold_ns: int | None = None) -> LoopMonitor:
-    """Build the :class:`~mati_monitor.monitor.LoopMonitor` of a configured loop.
+    """Build the :class:`~mati_monitor.monitor.core.LoopMonitor` of a configured loop.
 
     Parameters
     ----------

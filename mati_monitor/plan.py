@@ -10,11 +10,11 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from mati_monitor.certify import load_or_certify, require
+from mati_monitor.certify.engine import load_or_certify, require
+from mati_monitor.certify.model import load_model
 from mati_monitor.errors import ConfigError
 from mati_monitor.loops import LoopConfig
-from mati_monitor.model import load_model
-from mati_monitor.monitor import NS_PER_S
+from mati_monitor.units import NS_PER_S
 
 __all__ = ['LoopPlan', 'plan_loop', 'mati_to_ns']
 

@@ -3,10 +3,10 @@
 Offline, a bag gets the verdict the live node would have given: for each loop of the config,
 :func:`mati_monitor.plan.plan_loop` gives the MATI (the same number the node checks), the
 loop's topics are read without deserialising a message (:meth:`Bag.arrivals
-<mati_monitor.mcap_io.Bag.arrivals>`: header stamps straight from the CDR bytes, or the
+<mati_monitor.bag.mcap_io.Bag.arrivals>`: header stamps straight from the CDR bytes, or the
 receive time), merged in receive order as the node's callbacks saw them, and fed to the same
-core, :class:`~mati_monitor.monitor.LoopMonitor`, through its vectorised
-:meth:`~mati_monitor.monitor.LoopMonitor.observe_many`. No rclpy is needed.
+core, :class:`~mati_monitor.monitor.core.LoopMonitor`, through its vectorised
+:meth:`~mati_monitor.monitor.core.LoopMonitor.observe_many`. No rclpy is needed.
 
 A BAG is a ``.mcap`` file or a rosbag2 directory (``metadata.yaml`` plus ``.mcap`` files, or
 just ``.mcap`` files such as the node's ``record: all`` split files); several BAGs are read
@@ -37,6 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
+from mati_monitor.cli.plotfile import check_plot_format, check_plot_path
 from mati_monitor.errors import EXIT_OK, EXIT_VIOLATIONS, BagError, ConfigError, MatiError
 from mati_monitor.loops import (
     STAMP_SOURCES,
@@ -46,9 +47,15 @@ from mati_monitor.loops import (
     resolve_topics,
     root_topic_name,
 )
-from mati_monitor.monitor import NS_PER_S, LoopStatus, Violation
+from mati_monitor.monitor.core import LoopStatus, Violation
 from mati_monitor.plan import LoopPlan, plan_loop
-from mati_monitor.plotfile import check_plot_format, check_plot_path
+from mati_monitor.units import (
+    NS_PER_S,
+    format_interval_exact,
+    format_seconds,
+    format_stamp_exact,
+    seconds,
+)
 
 __all__ = ['add_arguments', 'run', 'ReplayViolation', 'LoopReplay', 'replay_bags',
            'format_report', 'report_json', 'plot_replay', 'check_coverage',
@@ -161,8 +168,8 @@ class LoopReplay:
             'name': self.name,
             'mati_s': self.plan.mati_s,
             'transmissions': status.transmissions,
-            'max_interval_s': _seconds(status.max_interval_ns),
-            'p99_interval_s': _seconds(status.p99_interval_ns),
+            'max_interval_s': seconds(status.max_interval_ns),
+            'p99_interval_s': seconds(status.p99_interval_ns),
             'warnings': status.warnings,
             'violations': [violation.as_dict() for violation in self.violations],
             'mati_ns': self.plan.mati_ns,
@@ -173,9 +180,9 @@ class LoopReplay:
             'stamp': self.stamp,
             'messages': self.messages,
             'malformed': self.malformed,
-            'mean_interval_s': _seconds(status.mean_interval_ns),
-            'p50_interval_s': _seconds(status.p50_interval_ns),
-            'last_interval_s': _seconds(status.last_interval_ns),
+            'mean_interval_s': seconds(status.mean_interval_ns),
+            'p50_interval_s': seconds(status.p50_interval_ns),
+            'last_interval_s': seconds(status.last_interval_ns),
             'worst_ratio': status.worst_ratio,
             'violation_count': len(self.violations),
             'duplicates': status.duplicates,
@@ -185,13 +192,11 @@ class LoopReplay:
             'order_errors': status.order_errors,
             'recorded_violations': self.recorded_violations,
             'channels': [{'topic': chan.name, 'node': chan.node, 'messages': chan.messages,
-                          'max_interval_s': _seconds(chan.max_interval_ns)}
+                          'max_interval_s': seconds(chan.max_interval_ns)}
                          for chan in status.channels],
         }
 
 
-def _seconds(ns: int | float | None) -> float | None:
-    return None if ns is None else ns / NS_PER_S
 
 
 # --------------------------------------------------------------------------------------------
@@ -210,7 +215,7 @@ def _stamp_source(loop: LoopConfig, override: str | None) -> str:
 
 
 def _open_bags(paths: Sequence[Path]) -> list:
-    from mati_monitor.mcap_io import open_bag
+    from mati_monitor.bag.mcap_io import open_bag
 
     bags = []
     try:
@@ -348,7 +353,7 @@ def _count(bag, topics: Sequence[str]) -> int:
 
 
 def _recorded_violations(bags: Sequence, paths: Sequence[Path]) -> dict[str, int]:
-    from mati_monitor.recorder import VIOLATION_METADATA
+    from mati_monitor.bag.recorder import VIOLATION_METADATA
 
     counts: dict[str, int] = {}
     for bag, path in zip(bags, paths, strict=True):
@@ -440,21 +445,10 @@ def check_coverage(results: Sequence[LoopReplay]) -> list[str]:
 # Output
 
 
-def _fmt_s(ns: int | float | None) -> str:
-    return '-' if ns is None else f'{ns / NS_PER_S:.6g}'
 
 
-def _fmt_stamp(ns: int) -> str:
-    """An absolute stamp in seconds with all nine digits of its nanoseconds."""
-    sign = '-' if ns < 0 else ''
-    seconds, rest = divmod(abs(int(ns)), NS_PER_S)
-    return f'{sign}{seconds}.{rest:09d}'
 
 
-def _fmt_interval(ns: int) -> str:
-    """A duration in seconds, exact to the nanosecond, without trailing zeros."""
-    text = _fmt_stamp(ns).rstrip('0')
-    return text + '0' if text.endswith('.') else text
 
 
 def _provenance(plan: LoopPlan) -> str:
@@ -495,10 +489,11 @@ def format_report(results: Sequence[LoopReplay], bag_paths: Sequence[str | os.Pa
         lines.append(f'  messages {result.messages}, transmissions {status.transmissions}'
                      + (f' ({", ".join(extras)})' if extras else ''))
         ratio = '' if status.worst_ratio is None else f' = {status.worst_ratio:.3g} x MATI'
-        lines.append(f'  interval max {_fmt_s(status.max_interval_ns)} s{ratio}, '
-                     f'p99 {_fmt_s(status.p99_interval_ns)} s, '
-                     f'mean {_fmt_s(status.mean_interval_ns)} s')
-        lines.append(f'  warnings {status.warnings} (interval >= {_fmt_s(status.warn_ns)} s = '
+        lines.append(f'  interval max {format_seconds(status.max_interval_ns, 6)} s{ratio}, '
+                     f'p99 {format_seconds(status.p99_interval_ns, 6)} s, '
+                     f'mean {format_seconds(status.mean_interval_ns, 6)} s')
+        warn = format_seconds(status.warn_ns, 6)
+        lines.append(f'  warnings {status.warnings} (interval >= {warn} s = '
                      f'{result.plan.config.warn_ratio:g} x MATI)')
         if result.recorded_violations:
             lines.append(f'  the bags record {result.recorded_violations} violation(s) '
@@ -509,7 +504,8 @@ def format_report(results: Sequence[LoopReplay], bag_paths: Sequence[str | os.Pa
         lines.append(f'  violations {len(result.violations)}: VIOLATED')
         rows = [('stamp [s]', 'interval [s]', 'x MATI', 'topic', 'after')]
         for violation in result.violations[:limit]:
-            rows.append((_fmt_stamp(violation.stamp_ns), _fmt_interval(violation.interval_ns),
+            rows.append((format_stamp_exact(violation.stamp_ns),
+                         format_interval_exact(violation.interval_ns),
                          f'{violation.interval_ns / result.mati_ns:.3f}', violation.topic,
                          violation.prev_topic))
         widths = [max(len(row[col]) for row in rows) for col in range(len(rows[0]))]
@@ -653,7 +649,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run ``mati replay``; return 0 (no violation), 1 (violations) or raise MatiError."""
-    from mati_monitor.progress import Progress
+    from mati_monitor.cli.progress import Progress
 
     if args.plot is not None:
         check_plot_path(args.plot)  # before the work, not after it

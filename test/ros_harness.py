@@ -15,12 +15,25 @@ import threading
 import time
 from pathlib import Path
 
-_DOMAINS = itertools.count(100 + (os.getpid() % 50) * 2)
+
+def _domain_range() -> tuple[int, int]:
+    """The domain ids tests may use: ``MATI_TEST_DOMAIN_BASE`` (default 100) and
+    ``MATI_TEST_DOMAIN_COUNT`` (default 132), so two suites on one host stay apart."""
+    base = int(os.environ.get('MATI_TEST_DOMAIN_BASE', '100'))
+    count = int(os.environ.get('MATI_TEST_DOMAIN_COUNT', '132'))
+    if not 0 <= base <= 232 or count < 1 or base + count > 233:
+        raise ValueError(f'MATI_TEST_DOMAIN_BASE={base} and MATI_TEST_DOMAIN_COUNT={count} '
+                         'must give domain ids within 0..232')
+    return base, count
+
+
+_BASE, _COUNT = _domain_range()
+_DOMAINS = itertools.count(os.getpid() % _COUNT)
 
 
 def next_domain_id() -> int:
-    """A ROS_DOMAIN_ID not used by another test of this session (100..231)."""
-    return next(_DOMAINS) % 132 + 100
+    """A ROS_DOMAIN_ID not used by another test of this session, in the range above."""
+    return next(_DOMAINS) % _COUNT + _BASE
 
 
 def node_env(domain_id: int, cache_dir: Path) -> dict[str, str]:
@@ -35,7 +48,7 @@ def start_node(config: Path, domain_id: int, cache_dir: Path, ros_args=(),
     """Start the ``mati_monitor`` console script with ``-p`` parameters (and further
     ``ros_args`` such as ``('-r', '__ns:=/robot')``)."""
     script = Path(sys.executable).with_name('mati_monitor')
-    command = [str(script)] if script.exists() else [sys.executable, '-m', 'mati_monitor.node']
+    command = [str(script)] if script.exists() else [sys.executable, '-m', 'mati_monitor.ros.node']
     args = [*command, '--ros-args', *ros_args, '-p', f'config:={config}']
     for key, value in params.items():
         args += ['-p', f'{key}:={value}']

@@ -4,7 +4,7 @@ import math
 
 import pytest
 
-from mati_monitor.bound import mati_bound
+from mati_monitor.certify.bound import mati_bound
 
 LAM = math.sqrt(0.5)
 

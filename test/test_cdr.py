@@ -13,7 +13,7 @@ from rclpy import serialization
 from sensor_msgs.msg import Imu
 from std_msgs.msg import Header
 
-from mati_monitor.cdr import (
+from mati_monitor.bag.cdr import (
     MalformedMessage,
     MalformedMessageError,
     gather_u64_le,

@@ -6,7 +6,7 @@ import sys
 
 import pytest
 
-from mati_monitor.cli import main
+from mati_monitor.cli.main import main
 from mati_monitor.errors import EXIT_USAGE
 
 

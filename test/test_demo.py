@@ -16,7 +16,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mati_monitor.demo import (
+from mati_monitor.bag.mcap_io import open_bag
+from mati_monitor.bag.recorder import VIOLATION_METADATA
+from mati_monitor.demo.supervise import (
     BAND_NS,
     LoopView,
     ScheduleSettings,
@@ -25,8 +27,6 @@ from mati_monitor.demo import (
     format_table,
 )
 from mati_monitor.errors import ConfigError
-from mati_monitor.mcap_io import open_bag
-from mati_monitor.recorder import VIOLATION_METADATA
 from ros_harness import next_domain_id, node_env
 
 MATI_NS = 281_705_899          # about Example 2's, TOD, delta 0.1 (Table 1: 0.2817 s)
@@ -86,7 +86,7 @@ def test_table_shows_the_status():
 def test_analysis_counts_intervals_and_late_deliveries(tmp_path):
     from types import SimpleNamespace
 
-    from mati_monitor.demo import analyse
+    from mati_monitor.demo.supervise import analyse
 
     out = _prepare_out(tmp_path / 'demo')
     t0, ms = 1_000_000_000_000, 1_000_000
@@ -136,7 +136,7 @@ def test_out_dir_must_be_empty_or_an_earlier_demo(tmp_path):
 
 
 def test_loopback_env_drops_off_host_settings(monkeypatch):
-    from mati_monitor.demo import _loopback_env
+    from mati_monitor.demo.supervise import _loopback_env
 
     monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'SUBNET')
     monkeypatch.setenv('ROS_STATIC_PEERS', '192.0.2.7')
@@ -147,7 +147,7 @@ def test_loopback_env_drops_off_host_settings(monkeypatch):
 
 
 def test_help_does_not_import_rclpy():
-    code = ('import sys; from mati_monitor.cli import build_parser; build_parser(); '
+    code = ('import sys; from mati_monitor.cli.main import build_parser; build_parser(); '
             "print('rclpy' in sys.modules)")
     out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
                          check=True, timeout=60)

@@ -5,9 +5,9 @@ import dataclasses
 import numpy as np
 import pytest
 
-from mati_monitor.certify import certify, recheck
-from mati_monitor.lmi import LmiProgram, check_numeric, lmi_matrix, prove_exact
-from mati_monitor.model import load_model
+from mati_monitor.certify.engine import certify, recheck
+from mati_monitor.certify.lmi import LmiProgram, check_numeric, lmi_matrix, prove_exact
+from mati_monitor.certify.model import load_model
 
 # Table tab_lin of Hertneck & Allgoewer (2021): delta, tau baseline (k = 0), tau Corollary 1.
 TABLE_1 = [(2.0, 0.044, 0.0536), (1.0, 0.0743, 0.1071), (0.5, 0.1071, 0.2141),
@@ -101,7 +101,7 @@ def _in_time_unit(model, speed):
     """The same loop with every rate times ``speed`` (time measured in units 1/speed)."""
     from fractions import Fraction
 
-    from mati_monitor.model import LinearNCS
+    from mati_monitor.certify.model import LinearNCS
     ncs, factor = model.loop, Fraction(repr(speed))
     exact = {key: value * factor for key, value in ncs.exact.items()}
     scaled = LinearNCS(ncs.A * speed, ncs.E * speed, ncs.C * speed, ncs.F * speed, exact)
@@ -136,7 +136,7 @@ def test_certificate_json_round_trip(tmp_path, example2):
     model, _ = example2
     cert = certify(model, [0.1])
     path = cert.save(tmp_path / 'cert.json')
-    from mati_monitor.certificate import Certificate
+    from mati_monitor.certify.certificate import Certificate
     loaded = Certificate.load(path)
     assert loaded.model_digest == model.digest
     assert loaded.results[0].improved.mati_s == cert.results[0].improved.mati_s
@@ -160,7 +160,7 @@ def test_cached_header_comes_from_the_model(example2):
 def test_damaged_cache_is_a_cache_miss(example2, tmp_path):
     import json
 
-    from mati_monitor.certify import cache_path, load_or_certify
+    from mati_monitor.certify.engine import cache_path, load_or_certify
     model, _ = example2
     cert, origin = load_or_certify(model, (0.2,), directory=tmp_path)
     assert origin == 'computed'
@@ -180,7 +180,7 @@ def test_damaged_cache_is_a_cache_miss(example2, tmp_path):
 
 
 def test_F_zero_is_proved_exactly():
-    from mati_monitor.model import parse_model
+    from mati_monitor.certify.model import parse_model
     doc = {'ncs': {'A': [[-1.0, 0.0], [0.0, -2.0]], 'E': [[0.5], [0.2]], 'C': [[1.0, 0.5]],
                    'F': [[0.0]]},
            'network': {'nodes': 1, 'protocol': 'sampled-data'}, 'certify': {'delta': 0.1}}

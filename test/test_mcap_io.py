@@ -25,9 +25,8 @@ from rosbags.typesys import Stores, get_typestore
 from sensor_msgs.msg import Imu
 from std_msgs.msg import Header
 
-from mati_monitor.cdr import header_stamp_ns
-from mati_monitor.errors import BagError, ConfigError
-from mati_monitor.mcap_io import (
+from mati_monitor.bag.cdr import header_stamp_ns
+from mati_monitor.bag.mcap_io import (
     LIBRARY,
     BagWriter,
     SplitWriter,
@@ -35,6 +34,7 @@ from mati_monitor.mcap_io import (
     open_bag,
     recover,
 )
+from mati_monitor.errors import BagError, ConfigError
 
 BASE_NS = 1_765_000_000_000_000_000
 LAYOUTS = [
@@ -341,7 +341,7 @@ def test_temporary_name_then_rename(tmp_path):
 
 _KILLED_WRITER = textwrap.dedent("""
     import struct, sys, time
-    from mati_monitor.mcap_io import BagWriter
+    from mati_monitor.bag.mcap_io import BagWriter
 
     def header(i):
         return b'\\x00\\x01\\x00\\x00' + struct.pack('<iII', i, 0, 5) + b'base\\x00'
@@ -422,7 +422,7 @@ def test_recover_rejects_non_mcap(tmp_path):
 
 
 def _recover_cli(capsys, *args):
-    from mati_monitor.cli import main
+    from mati_monitor.cli.main import main
 
     code = main(['recover', *map(str, args)])
     out, err = capsys.readouterr()
@@ -464,7 +464,7 @@ def test_recover_never_overwrites_by_default(tmp_path):
 def test_recover_cleans_up_its_temporary_files_on_a_write_failure(tmp_path, monkeypatch):
     import errno
 
-    from mati_monitor import mcap_io
+    from mati_monitor.bag import mcap_io
 
     source = _write(tmp_path / 'full.mcap', _sample(20))
 

@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
+from mati_monitor.certify.model import load_model, ncs_from_plant_controller, parse_model
 from mati_monitor.errors import ModelError
-from mati_monitor.model import load_model, ncs_from_plant_controller, parse_model
 
 RNG = np.random.default_rng(7)
 PLANT = {'A': [[-1.0, 0.5], [0.2, -2.0]], 'B': [[1.0], [0.5]], 'C': [[1.0, 0.3], [0.0, 1.0]]}

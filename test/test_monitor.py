@@ -12,7 +12,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from mati_monitor.errors import ConfigError
-from mati_monitor.monitor import (
+from mati_monitor.monitor.core import (
     NS_PER_S,
     ChannelSpec,
     GapClosed,
@@ -88,7 +88,8 @@ def test_monitor_validation():
 
 
 def test_core_imports_no_ros():
-    code = ('import sys, mati_monitor.monitor, mati_monitor.loops, mati_monitor.quantiles; '
+    code = ('import sys, mati_monitor.monitor.core, mati_monitor.loops, '
+            'mati_monitor.monitor.quantiles; '
             'print([m for m in sys.modules if m.split(".")[0] in '
             '("rclpy", "std_msgs", "diagnostic_msgs", "rosidl_runtime_py")])')
     out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,

@@ -17,8 +17,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from mati_monitor import monitor as monitor_module
-from mati_monitor.monitor import (
+from mati_monitor.monitor import core as monitor_module
+from mati_monitor.monitor.core import (
     ChannelSpec,
     GapClosed,
     Level,
@@ -30,7 +30,7 @@ from mati_monitor.monitor import (
     Violation,
     WarnInterval,
 )
-from mati_monitor.quantiles import QuantileSketch
+from mati_monitor.monitor.quantiles import QuantileSketch
 
 T0 = 10_000_000
 

@@ -12,14 +12,14 @@ from rclpy.serialization import serialize_message
 from sensor_msgs.msg import Imu
 from std_msgs.msg import Header
 
-from mati_monitor.errors import ConfigError
-from mati_monitor.msgdefs import (
+from mati_monitor.bag.msgdefs import (
     definition_text,
     dependencies,
     normalize_type,
     root_definition,
     search_prefixes,
 )
+from mati_monitor.errors import ConfigError
 
 SEP = '=' * 80
 SHARE = Path(sys.prefix) / 'share'

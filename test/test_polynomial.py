@@ -8,8 +8,7 @@ import yaml
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mati_monitor.errors import ExpressionError, ModelError
-from mati_monitor.polynomial import (
+from mati_monitor.certify.polynomial import (
     MAX_DEGREE,
     MAX_EXPONENT,
     MAX_TEXT,
@@ -19,6 +18,7 @@ from mati_monitor.polynomial import (
     parse_expression,
     parse_polynomial_section,
 )
+from mati_monitor.errors import ExpressionError, ModelError
 
 VARS = ('x', 'e', 'd')
 

@@ -13,11 +13,10 @@ from rclpy.serialization import serialize_message
 from rosbags.highlevel import AnyReader
 from std_msgs.msg import Header
 
-from mati_monitor import recorder as recorder_module
-from mati_monitor.cdr import header_stamp_ns
-from mati_monitor.errors import ConfigError
-from mati_monitor.mcap_io import BagWriter, open_bag
-from mati_monitor.recorder import (
+from mati_monitor.bag import recorder as recorder_module
+from mati_monitor.bag.cdr import header_stamp_ns
+from mati_monitor.bag.mcap_io import BagWriter, open_bag
+from mati_monitor.bag.recorder import (
     EVENT_METADATA,
     VIOLATION_KEYS,
     VIOLATION_METADATA,
@@ -25,6 +24,7 @@ from mati_monitor.recorder import (
     event_file_name,
     prune_logs,
 )
+from mati_monitor.errors import ConfigError
 
 T0 = 1_797_197_580_123_000_000  # 2026-12-13T21:33:00.123Z
 MS = 1_000_000

@@ -1,6 +1,6 @@
 """``mati replay``: exact verdicts on generated bags, errors, output forms, node agreement.
 
-Bags are written with :class:`~mati_monitor.mcap_io.BagWriter` (or rosbags, for a rosbag2
+Bags are written with :class:`~mati_monitor.bag.mcap_io.BagWriter` (or rosbags, for a rosbag2
 directory) from real CDR bytes of ``rclpy.serialization.serialize_message`` (no rclpy.init),
 with planned stamps, so that every interval, and with it every verdict, is known exactly.
 """
@@ -20,12 +20,13 @@ from rosbags.rosbag2 import Writer as RosbagsWriter
 from rosbags.typesys import Stores, get_typestore
 from std_msgs.msg import Header, String
 
-from mati_monitor.cli import main
+from mati_monitor.bag.mcap_io import BagWriter
+from mati_monitor.bag.recorder import VIOLATION_METADATA, EventRecorder
+from mati_monitor.cli.main import main
 from mati_monitor.loops import load_loops
-from mati_monitor.mcap_io import BagWriter
-from mati_monitor.monitor import NS_PER_S, Violation
-from mati_monitor.recorder import VIOLATION_METADATA, EventRecorder
+from mati_monitor.monitor.core import Violation
 from mati_monitor.replay import TABLE_VIOLATIONS, _json_safe, replay_bags, report_json
+from mati_monitor.units import NS_PER_S
 
 MS = 1_000_000
 BASE = 1_765_000_000 * NS_PER_S + 123_456_789
@@ -582,7 +583,7 @@ def test_node_and_replay_agree_on_the_same_stream(tmp_path, capsys):
     # The node's own mati_violation records in the files: one per violation it reported,
     # the two in-stream gaps (found as silences by its clock) and the final silence.
     assert loop['recorded_violations'] == int(node['violations'])
-    from mati_monitor.mcap_io import open_bag
+    from mati_monitor.bag.mcap_io import open_bag
     with open_bag(log_dir / 'lp') as bag:
         records = [record for _, record in bag.metadata(VIOLATION_METADATA)]
     assert sorted(int(record['prev_stamp_ns']) for record in records) == sorted(

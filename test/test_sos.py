@@ -12,13 +12,13 @@ import yaml
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mati_monitor.bound import mati_bound
+from mati_monitor.certify.bound import mati_bound
+from mati_monitor.certify.lmi import L_INFLATION
+from mati_monitor.certify.polynomial import parse_expression, parse_polynomial_section
+from mati_monitor.certify.protocol import make_protocol
+from mati_monitor.certify.search import search_k
+from mati_monitor.certify.sos import MAX_VERTICES, SosProgram, recheck_point
 from mati_monitor.errors import ModelError
-from mati_monitor.lmi import L_INFLATION
-from mati_monitor.polynomial import parse_expression, parse_polynomial_section
-from mati_monitor.protocol import make_protocol
-from mati_monitor.search import search_k
-from mati_monitor.sos import MAX_VERTICES, SosProgram, recheck_point
 
 DELTA = 0.1
 SD = make_protocol('sampled-data', 1)
@@ -252,8 +252,8 @@ def test_linear_loop_table1_baseline(prog2):
 
 
 def test_linear_loop_matches_the_lmi_program(prog2, config_dir):
-    from mati_monitor.lmi import LmiProgram
-    from mati_monitor.model import load_model
+    from mati_monitor.certify.lmi import LmiProgram
+    from mati_monitor.certify.model import load_model
 
     model = load_model(config_dir / 'example2_tod.yaml')
     lmi = LmiProgram(model.loop, model.protocol)

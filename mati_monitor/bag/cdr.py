@@ -116,7 +116,7 @@ def header_stamps_at(
     """Return header stamps of messages stored at ``offsets`` inside one byte buffer.
 
     This is the vectorised core: no per-message Python work. It is what
-    :class:`mati_monitor.mcap_io.Bag` uses on decompressed chunks and on memory-mapped files.
+    :class:`mati_monitor.bag.mcap_io.Bag` uses on decompressed chunks and on memory-mapped files.
 
     Parameters
     ----------
@@ -208,7 +208,7 @@ def has_header(msg_type: str, definition: str | None = None) -> bool:
         installed.
     """
     # Imported here so that reading stamps never touches the file system.
-    from mati_monitor.msgdefs import definition_text, normalize_type, root_definition
+    from mati_monitor.bag.msgdefs import definition_text, normalize_type, root_definition
 
     if normalize_type(msg_type) == 'std_msgs/msg/Header':
         return True  # a bare Header: its stamp sits where a Header field's would

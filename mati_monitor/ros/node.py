@@ -2,7 +2,7 @@
 
 It loads the loop config, takes each loop's checked MATI (:mod:`mati_monitor.plan`),
 subscribes raw to every channel, feeds ``(stamp, channel, receive time)`` to a
-:class:`~mati_monitor.monitor.LoopMonitor`, arms a watchdog timer for the silence deadline,
+:class:`~mati_monitor.monitor.core.LoopMonitor`, arms a watchdog timer for the silence deadline,
 publishes ``diagnostic_msgs/DiagnosticArray`` on ``/mati_status`` and ``/diagnostics``, and
 hands raw messages and violations to the evidence recorder.
 
@@ -31,11 +31,11 @@ from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import serialize_message
 
-from mati_monitor.cdr import MalformedMessage, header_stamp_ns
+from mati_monitor.bag.cdr import MalformedMessage, header_stamp_ns
 from mati_monitor.diagnostics import status_report
 from mati_monitor.errors import EXIT_OK, EXIT_USAGE, ConfigError, MatiError
 from mati_monitor.loops import load_loops, monitor_for, resolve_topics
-from mati_monitor.monitor import (
+from mati_monitor.monitor.core import (
     NS_PER_S,
     GapClosed,
     LevelChange,
@@ -336,7 +336,7 @@ class MatiMonitorNode(Node):
         mode = self._params['record']
         if mode == 'off':
             return
-        from mati_monitor.recorder import EventRecorder
+        from mati_monitor.bag.recorder import EventRecorder
         log_dir = Path(os.path.expanduser(self._params['log_dir']))
         for loop in self._loops:
             loop.recorder = EventRecorder(

@@ -142,13 +142,13 @@ def _plot_certify(cert, path: Path) -> None:
 
 def run_certify(args: argparse.Namespace) -> int:
     """Run ``mati certify``."""
-    from mati_monitor.certify import DEFAULT_MAX_SOLVES, load_or_certify
-    from mati_monitor.model import load_model
-    from mati_monitor.progress import Progress
+    from mati_monitor.certify.engine import DEFAULT_MAX_SOLVES, load_or_certify
+    from mati_monitor.certify.model import load_model
+    from mati_monitor.cli.progress import Progress
 
     model = load_model(args.model)
     if args.plot:
-        from mati_monitor.plotfile import check_plot_path
+        from mati_monitor.cli.plotfile import check_plot_path
         check_plot_path(args.plot)
     deltas = tuple(args.delta) if args.delta else model.deltas
     per_delta = int(round(1.0 / args.step)) if args.search == 'grid' else DEFAULT_MAX_SOLVES
@@ -207,8 +207,8 @@ def build_parser() -> argparse.ArgumentParser:
 # run(args) -> int. Their modules are imported only to build their parser.
 _SUBCOMMANDS = (
     ('replay', 'mati_monitor.replay', 'check recorded bags against the certified MATI'),
-    ('recover', 'mati_monitor.recover', 'repair an MCAP file left without a footer'),
-    ('demo', 'mati_monitor.demo', 'run a networked loop over ROS 2 with the monitor'),
+    ('recover', 'mati_monitor.cli.recover', 'repair an MCAP file left without a footer'),
+    ('demo', 'mati_monitor.demo.supervise', 'run a networked loop over ROS 2 with the monitor'),
 )
 
 

@@ -3,7 +3,7 @@
 Writing (:class:`BagWriter`, :class:`SplitWriter`) produces bare ``.mcap`` files that Jazzy's
 ``ros2 bag info/play``, Foxglove, ``mcap_ros2`` and ``rosbags`` open: profile ``ros2``,
 schemas named ``pkg/msg/Type`` with encoding ``ros2msg`` (text from
-:func:`mati_monitor.msgdefs.definition_text`), channels with message encoding ``cdr`` and the
+:func:`mati_monitor.bag.msgdefs.definition_text`), channels with message encoding ``cdr`` and the
 ``offered_qos_profiles`` metadata rosbag2 writes; log time is the receive time, publish time
 the source time, as in rosbag2. A file is written under ``<name>.part`` and renamed when
 finished, in small chunks flushed every ``flush_interval_s``, so a writer killed by SIGKILL
@@ -13,7 +13,7 @@ losing at most the last flush interval.
 Reading (:func:`open_bag`) accepts one ``.mcap`` file or a rosbag2 directory. The records are
 parsed by a small streaming parser instead of the ``mcap`` reader: the record walk verifies
 runs of equally sized messages with numpy at once, and header stamps come from the raw bytes
-by :func:`mati_monitor.cdr.header_stamps_at`, so :meth:`Bag.stamps` reads millions of
+by :func:`mati_monitor.bag.cdr.header_stamps_at`, so :meth:`Bag.stamps` reads millions of
 messages per second where decoding each message manages tens of thousands.
 """
 
@@ -31,9 +31,9 @@ from typing import IO, Any, NamedTuple
 import numpy as np
 
 from mati_monitor import __version__
-from mati_monitor.cdr import gather_u64_le, has_header, header_stamps_at
+from mati_monitor.bag.cdr import gather_u64_le, has_header, header_stamps_at
+from mati_monitor.bag.msgdefs import ROS2MSG, definition_text, normalize_type
 from mati_monitor.errors import BagError, ConfigError, MatiError
-from mati_monitor.msgdefs import ROS2MSG, definition_text, normalize_type
 
 try:  # the mcap package depends on these; guard anyway, they only matter for chunks
     import zstandard

@@ -42,10 +42,10 @@ from fractions import Fraction
 import cvxpy as cp
 import numpy as np
 
-from mati_monitor.bound import mati_bound
-from mati_monitor.model import LinearNCS
-from mati_monitor.protocol import Protocol
-from mati_monitor.search import KPoint
+from mati_monitor.certify.bound import mati_bound
+from mati_monitor.certify.model import LinearNCS
+from mati_monitor.certify.protocol import Protocol
+from mati_monitor.certify.search import KPoint
 
 __all__ = ['LmiProgram', 'lmi_matrix', 'gain_bound_L', 'is_positive_definite_exact',
            'check_numeric', 'prove_exact', 'time_scale', 'power_of_two_near']

@@ -1,6 +1,6 @@
 r"""Sum-of-squares certificates of :math:`(\gamma_k, L_k)` for polynomial loops (paper, Ex. 1).
 
-For a :class:`~mati_monitor.polynomial.PolynomialLoop` :math:`\dot x = f(x, e, d)`,
+For a :class:`~mati_monitor.certify.polynomial.PolynomialLoop` :math:`\dot x = f(x, e, d)`,
 :math:`\dot e = g(x, e, d)` and a protocol with constants :math:`(\lambda, M_W,
 \underline\alpha_W)` this module finds, for each tuning parameter :math:`k \in [0, 1)`, a
 polynomial :math:`V(x)` and a small gain :math:`\gamma_k` satisfying Assumption 1.
@@ -43,7 +43,7 @@ matched; the bookkeeping is plain Python, the cvxpy problem is built once per
 :math:`\delta` with Parameters :math:`1-k` and :math:`(1-k)^2` (DPP) and re-solved per
 :math:`k` with Clarabel.
 
-**Time scale.** As for the LMI (:func:`mati_monitor.lmi.time_scale`), the program's margins
+**Time scale.** As for the LMI (:func:`mati_monitor.certify.lmi.time_scale`), the program's margins
 are fixed numbers, so it is solved with time in the unit :math:`1/\omega`: :math:`f/\omega`,
 :math:`g/\omega`, :math:`\delta/\omega`, with :math:`\omega` the power of two nearest to
 the norm of the Jacobian of :math:`(f, g)` at the origin. Then :math:`p = \omega^2\tilde p`
@@ -72,12 +72,12 @@ import numpy as np
 import scipy.optimize
 import scipy.sparse
 
-from mati_monitor.bound import mati_bound
+from mati_monitor.certify.bound import mati_bound
+from mati_monitor.certify.lmi import L_INFLATION, is_positive_definite_exact, power_of_two_near
+from mati_monitor.certify.polynomial import Polynomial, PolynomialLoop
+from mati_monitor.certify.protocol import Protocol
+from mati_monitor.certify.search import KPoint
 from mati_monitor.errors import ModelError
-from mati_monitor.lmi import L_INFLATION, is_positive_definite_exact, power_of_two_near
-from mati_monitor.polynomial import Polynomial, PolynomialLoop
-from mati_monitor.protocol import Protocol
-from mati_monitor.search import KPoint
 
 __all__ = ['SosProgram', 'recheck_point', 'GRAM_MARGIN', 'EPSILON_V', 'INFLATIONS', 'MAX_VERTICES',
            'MAX_BASIS', 'EXACT_LIMIT']

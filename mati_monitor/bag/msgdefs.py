@@ -5,7 +5,7 @@ rosbag2 (``rosbag2_storage_mcap``) writes, for a topic of type ``pkg/msg/Type``,
 the dependencies of one file in sorted order, each introduced by a line of 80 ``=`` and a line
 ``MSG: pkg/Type``. :func:`definition_text` produces the same text from the ``.msg`` files
 found in the install prefixes, without importing rclpy, so that evidence files written by
-:mod:`mati_monitor.mcap_io` open in ``ros2 bag``, Foxglove and ``mcap_ros2``.
+:mod:`mati_monitor.bag.mcap_io` open in ``ros2 bag``, Foxglove and ``mcap_ros2``.
 """
 
 import os
@@ -64,10 +64,10 @@ def search_prefixes() -> tuple[Path, ...]:
     """
     candidates = [p for p in os.environ.get('AMENT_PREFIX_PATH', '').split(os.pathsep) if p]
     candidates.append(sys.prefix)
-    # <prefix>/lib/pythonX.Y/site-packages/mati_monitor/msgdefs.py -> <prefix>
+    # <prefix>/lib/pythonX.Y/site-packages/mati_monitor/bag/msgdefs.py -> <prefix>
     here = Path(__file__).resolve()
-    if len(here.parents) > 4:
-        candidates.append(str(here.parents[4]))
+    if len(here.parents) > 5:
+        candidates.append(str(here.parents[5]))
     seen: dict[Path, None] = {}
     for entry in candidates:
         seen.setdefault(Path(entry), None)

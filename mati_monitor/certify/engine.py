@@ -1,9 +1,10 @@
 """The certify engine: for each delta, the baseline and the best k, checked and cached.
 
 This is what ``mati certify``, the node and replay share. For a linear model the
-certificate program is the LMI of :mod:`mati_monitor.lmi`, for a polynomial model the SOS
-program of :mod:`mati_monitor.sos`; both give one :class:`~mati_monitor.search.KPoint` per
-``(k, delta)`` and are searched over k by :func:`mati_monitor.search.search_k`.
+certificate program is the LMI of :mod:`mati_monitor.certify.lmi`, for a polynomial model
+the SOS program of :mod:`mati_monitor.certify.sos`; both give one
+:class:`~mati_monitor.certify.search.KPoint` per
+``(k, delta)`` and are searched over k by :func:`mati_monitor.certify.search.search_k`.
 """
 
 import time
@@ -11,11 +12,11 @@ from collections.abc import Callable, Sequence
 from dataclasses import replace
 from pathlib import Path
 
-from mati_monitor.bound import mati_bound
-from mati_monitor.certificate import Certificate, DeltaResult, cache_dir, versions
+from mati_monitor.certify.bound import mati_bound
+from mati_monitor.certify.certificate import Certificate, DeltaResult, cache_dir, versions
+from mati_monitor.certify.model import Model
+from mati_monitor.certify.search import KPoint, search_k
 from mati_monitor.errors import CertificationError, ConfigError
-from mati_monitor.model import Model
-from mati_monitor.search import KPoint, search_k
 
 __all__ = ['certify', 'make_program', 'recheck', 'cache_path', 'load_or_certify',
            'DEFAULT_STEP', 'DEFAULT_MAX_SOLVES']
@@ -30,9 +31,9 @@ def make_program(model: Model, solver: str = 'CLARABEL'):
     The program has ``solve(k, delta) -> KPoint`` and ``prove_exact(point, delta)``.
     """
     if model.kind == 'linear':
-        from mati_monitor.lmi import LmiProgram
+        from mati_monitor.certify.lmi import LmiProgram
         return LmiProgram(model.loop, model.protocol, solver=solver)
-    from mati_monitor.sos import SosProgram
+    from mati_monitor.certify.sos import SosProgram
     return SosProgram(model.loop, model.protocol)
 
 
@@ -56,7 +57,7 @@ def certify(model: Model, deltas: Sequence[float] | None = None, method: str = '
     deltas : sequence of float, optional
         Defaults to the model's ``certify.delta``.
     method, step, max_solves
-        Passed to :func:`mati_monitor.search.search_k`.
+        Passed to :func:`mati_monitor.certify.search.search_k`.
     progress : callable, optional
         ``progress(delta, solves_done_for_this_delta)`` after every solve.
     program : optional
@@ -105,7 +106,7 @@ def _recheck_point(model: Model, point: KPoint | None, delta: float) -> KPoint |
     if model.kind == 'linear':
         import numpy as np
 
-        from mati_monitor.lmi import INFLATIONS, check_numeric, gain_bound_L, prove_exact
+        from mati_monitor.certify.lmi import INFLATIONS, check_numeric, gain_bound_L, prove_exact
         try:
             P = np.array(point.certificate['P'], dtype=float)
             gamma2 = float(point.certificate['gamma2'])
@@ -122,7 +123,7 @@ def _recheck_point(model: Model, point: KPoint | None, delta: float) -> KPoint |
                         certificate=dict(point.certificate, gamma2=checked))
         return prove_exact(model.loop, model.protocol, fresh, delta) \
             if point.verified == 'exact' else fresh
-    from mati_monitor.sos import recheck_point
+    from mati_monitor.certify.sos import recheck_point
     return recheck_point(model.loop, model.protocol, point, delta)
 
 

@@ -2,7 +2,7 @@
 
 ``mati demo`` certifies the MATI of Example 2 (Hertneck & Allgoewer, IFAC 2021, Table 1,
 delta = 0.1) for the chosen protocol, then starts on loopback, each in its own process, the
-plant, the network and the controller of :mod:`mati_monitor.demo_nodes` and the real
+plant, the network and the controller of :mod:`mati_monitor.demo.nodes` and the real
 ``mati_monitor`` node with event recording. The network draws its transmission intervals
 from a seeded distribution, mostly 0.3-0.9 x MATI with occasional excursions to
 1.1-1.5 x MATI; the terminal shows the monitor's verdicts on ``/mati_status`` live, and the run
@@ -51,11 +51,11 @@ from pathlib import Path
 import numpy as np
 
 from mati_monitor.errors import EXIT_INTERRUPTED, EXIT_OK, ConfigError
+from mati_monitor.units import NS_PER_S
 
 __all__ = ['add_arguments', 'run', 'ScheduleSettings', 'TransmissionSchedule', 'DemoResult',
            'demo_config', 'format_table', 'NS_PER_S']
 
-NS_PER_S = 1_000_000_000
 DEFAULT_DURATION_S = 20.0
 MIN_DURATION_S = 4.0
 #: No excursions in the first and the last seconds of the run (see the module docstring).
@@ -221,7 +221,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def config_dir() -> Path:
     """The shipped ``config/`` directory (source tree, or ``share/mati_monitor/config``)."""
-    candidates = [Path(__file__).resolve().parent.parent / 'config',
+    candidates = [Path(__file__).resolve().parents[2] / 'config',
                   Path(sys.prefix) / 'share' / 'mati_monitor' / 'config']
     try:
         from ament_index_python.packages import get_package_share_directory
@@ -496,10 +496,10 @@ def _commands(config: Path, model_path: Path, topics: list[str], plan, args,
               out: Path) -> dict[str, list[str]]:
     python = sys.executable
     script = Path(python).with_name('mati_monitor')
-    monitor = [str(script)] if script.exists() else [python, '-m', 'mati_monitor.node']
+    monitor = [str(script)] if script.exists() else [python, '-m', 'mati_monitor.ros.node']
     monitor += ['--ros-args', '-p', f'config:={config}', '-p', f'log_dir:={out / "evidence"}',
                 '-p', 'record:=events', '-p', f'status_period:={STATUS_PERIOD_S}']
-    nodes = [python, '-m', 'mati_monitor.demo_nodes']
+    nodes = [python, '-m', 'mati_monitor.demo.nodes']
     return {
         'monitor': monitor,
         'plant': [*nodes, 'plant', '--model', str(model_path), '--seed', str(args.seed),
@@ -566,9 +566,9 @@ def _loopback_env() -> list[str]:
 
 def run(args: argparse.Namespace) -> int:
     """Run ``mati demo``; see the module docstring."""
-    from mati_monitor.demo_nodes import static_feedback
+    from mati_monitor.certify.model import load_model
+    from mati_monitor.demo.nodes import static_feedback
     from mati_monitor.loops import load_loops
-    from mati_monitor.model import load_model
     from mati_monitor.plan import plan_loop
 
     # Discovery stays on loopback for this process and every child (they inherit it).
@@ -751,8 +751,8 @@ def _read_plant(path: Path) -> dict[str, np.ndarray]:
 
 def _evidence(out: Path) -> tuple[list[Path], list[int] | None, str | None]:
     """The evidence files and the ``prev_stamp_ns`` of each violation record in them."""
-    from mati_monitor.mcap_io import open_bag
-    from mati_monitor.recorder import VIOLATION_METADATA
+    from mati_monitor.bag.mcap_io import open_bag
+    from mati_monitor.bag.recorder import VIOLATION_METADATA
 
     files = sorted((out / 'evidence').rglob('*.mcap'))
     starts = []

@@ -5,7 +5,7 @@ and the improved point (the best k of Corollary 1) with everything that proves t
 V and its Gram matrices), gamma, L, k, lambda. It is saved with all inputs (the model's
 digest and content), the solver and the package versions. A saved certificate is only
 used when the model digest matches, and it is checked again on load
-(:func:`mati_monitor.certify.recheck`): a file is never trusted blindly.
+(:func:`mati_monitor.certify.engine.recheck`): a file is never trusted blindly.
 """
 
 import json
@@ -16,8 +16,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from mati_monitor.certify.search import KPoint
 from mati_monitor.errors import ConfigError
-from mati_monitor.search import KPoint
 
 __all__ = ['DeltaResult', 'Certificate', 'FORMAT', 'cache_dir', 'versions',
            'weakest_verification']

@@ -1,6 +1,6 @@
 """The ROS 2 nodes of ``mati demo``: plant, network and controller, one process each.
 
-``python -m mati_monitor.demo_nodes {plant,network,controller} ...`` runs one of them;
+``python -m mati_monitor.demo.nodes {plant,network,controller} ...`` runs one of them;
 ``mati demo`` starts all three beside the real ``mati_monitor`` node. The loop is the paper's
 Example 2 (or any model file with a static output feedback ``u = D_C y_hat`` whose outputs
 cross the network):
@@ -11,10 +11,10 @@ cross the network):
   its initial state until the first control value arrives, so that the open-loop unstable
   plant does not drift while the others start.
 - **network** keeps the newest sample of each node, and at the instants of a seeded
-  :class:`~mati_monitor.demo.TransmissionSchedule` transmits one node (TOD: the largest error
-  ``|y_i - y_hat_i|``; RR: in turn) as a PointStamped on its ``/ncs`` topic, stamped with the
-  transmission time. It logs every transmission to a CSV file (the ground truth the demo
-  compares the monitor's verdicts with).
+  :class:`~mati_monitor.demo.supervise.TransmissionSchedule` transmits one node (TOD: the
+  largest error ``|y_i - y_hat_i|``; RR: in turn) as a PointStamped on its ``/ncs`` topic,
+  stamped with the transmission time. It logs every transmission to a CSV file (the ground
+  truth the demo compares the monitor's verdicts with).
 - **controller** holds the newest transmitted value of each node (zero-order hold) and
   publishes ``u = D_C y_hat = -K x_hat`` on ``/ncs/u`` (``geometry_msgs/Vector3Stamped``,
   stamped with the transmission that caused it) after every transmission.
@@ -36,10 +36,10 @@ from pathlib import Path
 import numpy as np
 
 from mati_monitor.errors import EXIT_OK, EXIT_USAGE, MatiError
+from mati_monitor.units import NS_PER_S
 
 __all__ = ['main', 'rk4_step', 'choose_node', 'static_feedback']
 
-NS_PER_S = 1_000_000_000
 #: Topic of the control value, plant-side.
 INPUT_TOPIC = '/ncs/u'
 #: Exit code when the nodes around did not show up in time.
@@ -200,7 +200,7 @@ def run_plant(args: argparse.Namespace) -> int:
     from geometry_msgs.msg import PointStamped, Vector3Stamped
     from rclpy.qos import QoSProfile, ReliabilityPolicy
 
-    from mati_monitor.model import load_model
+    from mati_monitor.certify.model import load_model
 
     Ap, Bp, Cp, _, nodes = static_feedback(load_model(args.model))
     stop = _Stop()
@@ -296,7 +296,7 @@ def run_controller(args: argparse.Namespace) -> int:
     from geometry_msgs.msg import PointStamped, Vector3Stamped
     from rclpy.qos import QoSProfile, ReliabilityPolicy
 
-    from mati_monitor.model import load_model
+    from mati_monitor.certify.model import load_model
 
     _, _, _, Dc, nodes = static_feedback(load_model(args.model))
     if len(args.topics) != len(nodes):
@@ -357,8 +357,8 @@ def run_network(args: argparse.Namespace) -> int:
     from geometry_msgs.msg import PointStamped
     from rclpy.qos import QoSProfile, ReliabilityPolicy
 
-    from mati_monitor.demo import ScheduleSettings, TransmissionSchedule
-    from mati_monitor.model import load_model
+    from mati_monitor.certify.model import load_model
+    from mati_monitor.demo.supervise import ScheduleSettings, TransmissionSchedule
 
     _, _, _, _, nodes = static_feedback(load_model(args.model))
     if len(args.topics) != len(nodes):
@@ -441,8 +441,8 @@ def run_network(args: argparse.Namespace) -> int:
 # ---------------------------------------------------------------------- command line
 
 def build_parser() -> argparse.ArgumentParser:
-    """Parser of ``python -m mati_monitor.demo_nodes``."""
-    parser = argparse.ArgumentParser(prog='python -m mati_monitor.demo_nodes',
+    """Parser of ``python -m mati_monitor.demo.nodes``."""
+    parser = argparse.ArgumentParser(prog='python -m mati_monitor.demo.nodes',
                                      description=__doc__.split('\n\n')[0])
     sub = parser.add_subparsers(dest='role', required=True)
     plant = sub.add_parser('plant', help='integrate the plant, publish sensor samples')

@@ -30,7 +30,7 @@ as :math:`N` gives :math:`C = -N A` and :math:`F = -N E`. For the paper's Exampl
 :math:`A = A_P - B_P K`, :math:`E = -B_P K`, :math:`C = -A`, :math:`F = -E`.
 
 The matrices are kept twice: as floats for the solver and as exact rationals (each number
-as the decimal written in the file) for the exact proof of :mod:`mati_monitor.lmi`.
+as the decimal written in the file) for the exact proof of :mod:`mati_monitor.certify.lmi`.
 """
 
 import hashlib
@@ -42,8 +42,8 @@ from typing import Any
 
 import numpy as np
 
+from mati_monitor.certify.protocol import Protocol, make_protocol
 from mati_monitor.errors import ModelError, finite_number, shown
-from mati_monitor.protocol import Protocol, make_protocol
 from mati_monitor.yamlfile import read_yaml
 
 __all__ = ['LinearNCS', 'Model', 'load_model', 'parse_model', 'ncs_from_plant_controller',
@@ -93,7 +93,7 @@ class Model:
         The model's name (the file stem when the file gives none).
     kind : str
         ``'linear'`` or ``'polynomial'``.
-    loop : LinearNCS or mati_monitor.polynomial.PolynomialLoop
+    loop : LinearNCS or mati_monitor.certify.polynomial.PolynomialLoop
         The loop's dynamics.
     nodes : tuple of tuple of int
         Partition of the networked vector e into network nodes.
@@ -408,7 +408,7 @@ def parse_model(data: Any, source: str = 'model', default_name: str = 'model') -
     networked = None
     plant_data = None
     if forms[0] == 'polynomial':
-        from mati_monitor.polynomial import parse_polynomial_section
+        from mati_monitor.certify.polynomial import parse_polynomial_section
         loop = parse_polynomial_section(data['polynomial'], where)
         n_e = len(loop.errors)
         kind = 'polynomial'

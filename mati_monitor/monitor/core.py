@@ -56,7 +56,6 @@ is emitted, and the sequence restarts from that stamp while the statistics conti
 
 import enum
 import heapq
-import time
 from collections import deque
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
@@ -65,15 +64,15 @@ from typing import Literal, Protocol
 import numpy as np
 
 from mati_monitor.errors import ConfigError
-from mati_monitor.quantiles import QuantileSketch
+from mati_monitor.monitor.quantiles import QuantileSketch
+from mati_monitor.units import NS_PER_S, format_stamp
+from mati_monitor.units import format_seconds as _secs
 
 __all__ = [
     'NS_PER_S', 'Level', 'MonitorSettings', 'ChannelSpec', 'ChannelLike',
     'Violation', 'WarnInterval', 'GapClosed', 'TimeReset', 'OrderError', 'LevelChange', 'Event',
     'ChannelStatus', 'LoopStatus', 'LoopMonitor', 'format_stamp',
 ]
-
-NS_PER_S = 1_000_000_000
 
 # Latch times before anything happened: far in the past of any stamp.
 _NEVER = -(1 << 62)
@@ -239,7 +238,7 @@ class Violation:
     def as_dict(self) -> dict[str, object]:
         """Return the facts as a flat mapping, with ``interval_s`` and ``mati_s`` added.
 
-        This is the ``event_info`` that :meth:`mati_monitor.recorder.EventRecorder.trigger`
+        This is the ``event_info`` that :meth:`mati_monitor.bag.recorder.EventRecorder.trigger`
         stores and what ``--json`` output prints.
         """
         return {'kind': self.kind, 'loop': self.loop, 'stamp_ns': self.stamp_ns,
@@ -332,7 +331,7 @@ class ChannelStatus:
 
     ``messages`` counts every arrival, including duplicates and zero stamps. Interval fields
     are None until the channel has two stamps; ``mean`` is exact, ``p99`` within the
-    :class:`~mati_monitor.quantiles.QuantileSketch` tolerance (1 %).
+    :class:`~mati_monitor.monitor.quantiles.QuantileSketch` tolerance (1 %).
     """
 
     name: str
@@ -353,7 +352,7 @@ class LoopStatus:
     Interval statistics are over the merged transmissions of all channels, None before the
     first interval. ``max_interval_ns`` and ``last_interval_ns`` are exact, ``mean`` is the
     exact mean (float ns), ``p50``/``p99`` are within 1 % relative
-    (:mod:`mati_monitor.quantiles`). ``violations`` includes a silence in progress at
+    (:mod:`mati_monitor.monitor.quantiles`). ``violations`` includes a silence in progress at
     ``now_ns`` that :meth:`LoopMonitor.check_deadline` has not reported yet. ``since_last_ns``
     is ``now_ns`` minus the newest stamp (negative if the clock lags the stamps).
     """
@@ -405,24 +404,6 @@ class _Channel:
         self.duplicates = 0
         self.zero_stamps = 0
         self.sketch = QuantileSketch()
-
-
-def _secs(ns: int | float) -> str:
-    """Format a duration in ns as seconds with 4 significant digits."""
-    return f'{ns / NS_PER_S:.4g}'
-
-
-# Stamps from 2001 on are wall-clock time: shown as UTC; smaller ones (sim time) as seconds.
-_EPOCH_LIKE_NS = 1_000_000_000 * NS_PER_S
-
-
-def format_stamp(ns: int) -> str:
-    """Format an absolute stamp in ns: UTC with ms resolution, or seconds for sim time."""
-    if ns >= _EPOCH_LIKE_NS:
-        seconds, rest = divmod(ns, NS_PER_S)
-        text = time.strftime('%Y-%m-%dT%H:%M:%S', time.gmtime(seconds))
-        return f'{text}.{rest // 1_000_000:03d}Z'
-    return f'{ns / NS_PER_S:.3f} s'
 
 
 class LoopMonitor:
@@ -660,7 +641,7 @@ class LoopMonitor:
         test and the merged sequence are running maxima (``np.maximum.accumulate``: a stamp
         is used when it exceeds every earlier valid one), the intervals differences of the
         used stamps, thresholds, latches and levels masks and running maxima, the quantile
-        sketches a vectorised :meth:`~mati_monitor.quantiles.QuantileSketch.update`, and
+        sketches a vectorised :meth:`~mati_monitor.monitor.quantiles.QuantileSketch.update`, and
         Python objects are made only for events. A jump back of the clock (a
         :class:`TimeReset`) ends a vectorised block; the messages from there on go through
         :meth:`observe` for a short run before the next block, so densely repeated resets

@@ -28,8 +28,8 @@ from pathlib import Path
 from stat import S_ISREG
 from typing import Any
 
+from mati_monitor.bag.mcap_io import PART_SUFFIX, BagWriter, SplitWriter
 from mati_monitor.errors import ConfigError
-from mati_monitor.mcap_io import PART_SUFFIX, BagWriter, SplitWriter
 
 __all__ = [
     'EventRecorder', 'RECORD_MODES', 'STATUS_TOPIC', 'STATUS_TYPE', 'VIOLATION_METADATA',

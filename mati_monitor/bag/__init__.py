@@ -1,0 +1,1 @@
+"""Bags: CDR decoding, message definitions, MCAP writing, reading, recovery and evidence."""

@@ -1,0 +1,1 @@
+"""Certification of the MATI: models, protocols, the bound, LMI and SOS programs, certificates."""

@@ -1,0 +1,1 @@
+"""The ``mati`` command line: one module per verb."""

@@ -1,0 +1,53 @@
+"""Time units and their text forms: integer nanoseconds inside, seconds at the edges.
+
+Every module converts with these, so a duration reads the same in a log line, a status value
+and a report.
+"""
+
+import math
+import time
+
+__all__ = ['NS_PER_S', 'seconds', 'format_seconds', 'format_stamp', 'format_stamp_exact',
+           'format_interval_exact']
+
+NS_PER_S = 1_000_000_000
+
+# Stamps from 2001 on are wall-clock time: shown as UTC; smaller ones (sim time) as seconds.
+_EPOCH_LIKE_NS = 1_000_000_000 * NS_PER_S
+
+
+def seconds(ns: int | float | None) -> float | None:
+    """Return ``ns`` in seconds (None stays None)."""
+    return None if ns is None else ns / NS_PER_S
+
+
+def format_seconds(ns: int | float | None, digits: int = 4, missing: str = '-') -> str:
+    """Format a duration in ns as seconds with ``digits`` significant digits.
+
+    ``missing`` stands for None and non-finite values.
+    """
+    if ns is None or (isinstance(ns, float) and not math.isfinite(ns)):
+        return missing
+    return f'{ns / NS_PER_S:.{digits}g}'
+
+
+def format_stamp(ns: int) -> str:
+    """Format an absolute stamp in ns: UTC with ms resolution, or seconds for sim time."""
+    if ns >= _EPOCH_LIKE_NS:
+        whole, rest = divmod(ns, NS_PER_S)
+        text = time.strftime('%Y-%m-%dT%H:%M:%S', time.gmtime(whole))
+        return f'{text}.{rest // 1_000_000:03d}Z'
+    return f'{ns / NS_PER_S:.3f} s'
+
+
+def format_stamp_exact(ns: int) -> str:
+    """An absolute stamp in seconds with all nine digits of its nanoseconds."""
+    sign = '-' if ns < 0 else ''
+    whole, rest = divmod(abs(int(ns)), NS_PER_S)
+    return f'{sign}{whole}.{rest:09d}'
+
+
+def format_interval_exact(ns: int) -> str:
+    """A duration in seconds, exact to the nanosecond, without trailing zeros."""
+    text = format_stamp_exact(ns).rstrip('0')
+    return text + '0' if text.endswith('.') else text
