@@ -1,9 +1,9 @@
-"""``mati replay BAG... --config LOOPS.yaml``: check recorded bags against the certified MATI.
+"""Replay recorded bags through the monitor core: the live node's verdict, offline.
 
 Offline, a bag gets the verdict the live node would have given: for each loop of the config,
 :func:`mati_monitor.plan.plan_loop` gives the MATI (the same number the node checks), the
 loop's topics are read without deserialising a message (:meth:`Bag.arrivals
-<mati_monitor.bag.mcap_io.Bag.arrivals>`: header stamps straight from the CDR bytes, or the
+<mati_monitor.bag.reader.Bag.arrivals>`: header stamps straight from the CDR bytes, or the
 receive time), merged in receive order as the node's callbacks saw them, and fed to the same
 core, :class:`~mati_monitor.monitor.core.LoopMonitor`, through its vectorised
 :meth:`~mati_monitor.monitor.core.LoopMonitor.observe_many`. No rclpy is needed.
@@ -19,35 +19,22 @@ is not reported (the node's watchdog reports it once it exceeds the MATI). A sil
 the bag is one violation here as in the node, where it is found by the clock and the closing
 message then only records its length.
 
-Exit codes: 0 without violations, 1 with at least one, 2 for bad input (a missing or corrupt
-bag, a topic of the config that no bag has, a bad config, or a loop with fewer than two
-transmissions in the bags, so that not one interval could be checked), with one line on
-stderr. A loop more than half of whose messages are malformed gets a warning line on stderr.
+The command line (``mati replay``) is :mod:`mati_monitor.cli.replay`; its plot is
+:func:`mati_monitor.cli.plots.plot_replay`.
 """
 
-import argparse
-import json
 import math
 import os
 import struct
-import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from mati_monitor.cli.plotfile import check_plot_format, check_plot_path
-from mati_monitor.errors import EXIT_OK, EXIT_VIOLATIONS, BagError, ConfigError, MatiError
-from mati_monitor.loops import (
-    STAMP_SOURCES,
-    LoopConfig,
-    load_loops,
-    monitor_for,
-    resolve_topics,
-    root_topic_name,
-)
-from mati_monitor.monitor.core import LoopStatus, Violation
+from mati_monitor.errors import BagError, ConfigError, MatiError
+from mati_monitor.loops import STAMP_SOURCES, LoopConfig, monitor_for
+from mati_monitor.monitor import LoopStatus, Violation
 from mati_monitor.plan import LoopPlan, plan_loop
 from mati_monitor.units import (
     NS_PER_S,
@@ -57,16 +44,11 @@ from mati_monitor.units import (
     seconds,
 )
 
-__all__ = ['add_arguments', 'run', 'ReplayViolation', 'LoopReplay', 'replay_bags',
-           'format_report', 'report_json', 'plot_replay', 'check_coverage',
-           'TABLE_VIOLATIONS']
+__all__ = ['ReplayViolation', 'LoopReplay', 'replay_bags', 'check_coverage', 'format_report',
+           'report_json', 'json_safe', 'TABLE_VIOLATIONS']
 
 #: Violations listed per loop in the table (all of them are in ``--json``).
 TABLE_VIOLATIONS = 20
-#: Below this many messages no progress bar is drawn.
-_PROGRESS_MIN = 200_000
-#: Timelines longer than this are drawn as a per-bin envelope (min and max of each bin).
-_PLOT_POINTS = 20_000
 
 
 @dataclass(frozen=True)
@@ -156,11 +138,6 @@ class LoopReplay:
         """The MATI checked against, in ns."""
         return self.plan.mati_ns
 
-    def intervals_ns(self) -> np.ndarray:
-        """The intervals of the timeline (positive steps; a clock reset starts anew)."""
-        steps = np.diff(self.timeline_ns)
-        return steps[steps > 0]
-
     def as_dict(self) -> dict[str, object]:
         """JSON-ready summary: the keys of ``--json`` for one loop."""
         status = self.status
@@ -197,8 +174,6 @@ class LoopReplay:
         }
 
 
-
-
 # --------------------------------------------------------------------------------------------
 # Reading and checking
 
@@ -215,7 +190,7 @@ def _stamp_source(loop: LoopConfig, override: str | None) -> str:
 
 
 def _open_bags(paths: Sequence[Path]) -> list:
-    from mati_monitor.bag.mcap_io import open_bag
+    from mati_monitor.bag import open_bag
 
     bags = []
     try:
@@ -353,7 +328,7 @@ def _count(bag, topics: Sequence[str]) -> int:
 
 
 def _recorded_violations(bags: Sequence, paths: Sequence[Path]) -> dict[str, int]:
-    from mati_monitor.bag.recorder import VIOLATION_METADATA
+    from mati_monitor.bag import VIOLATION_METADATA
 
     counts: dict[str, int] = {}
     for bag, path in zip(bags, paths, strict=True):
@@ -445,12 +420,6 @@ def check_coverage(results: Sequence[LoopReplay]) -> list[str]:
 # Output
 
 
-
-
-
-
-
-
 def _provenance(plan: LoopPlan) -> str:
     if plan.method == 'fixed':
         return 'fixed in the config, not certified here'
@@ -532,156 +501,12 @@ def report_json(results: Sequence[LoopReplay],
             'violations': sum(len(result.violations) for result in results)}
 
 
-def _json_safe(value):
+def json_safe(value):
     """NaN and infinities are not JSON: None instead."""
     if isinstance(value, float) and not math.isfinite(value):
         return None
     if isinstance(value, dict):
-        return {key: _json_safe(item) for key, item in value.items()}
+        return {key: json_safe(item) for key, item in value.items()}
     if isinstance(value, list):
-        return [_json_safe(item) for item in value]
+        return [json_safe(item) for item in value]
     return value
-
-
-def _envelope(x: np.ndarray, y: np.ndarray, points: int) -> tuple[np.ndarray, ...]:
-    """Per bin of consecutive samples: first x, min y and max y (the worst stays visible)."""
-    bins = np.linspace(0, x.size, points + 1).astype(np.int64)
-    starts = bins[:-1][np.diff(bins) > 0]
-    return x[starts], np.minimum.reduceat(y, starts), np.maximum.reduceat(y, starts)
-
-
-def plot_replay(results: Sequence[LoopReplay], path: str | os.PathLike) -> Path:
-    """Draw per loop the interval timeline against the MATI and warn lines, and a histogram.
-
-    The file is written under a temporary name and renamed when complete.
-
-    Returns
-    -------
-    Path
-        The image file.
-    """
-    import matplotlib
-    matplotlib.use('Agg')
-    from matplotlib.figure import Figure
-
-    target = Path(path)
-    kind = check_plot_format(target)
-    rows = max(1, len(results))
-    fig = Figure(figsize=(11, 3.4 * rows))
-    axes = fig.subplots(rows, 2, squeeze=False, gridspec_kw={'width_ratios': (3, 1)})
-    for (timeline, histogram), result in zip(axes, results, strict=False):
-        mati_s = result.mati_ns / NS_PER_S
-        warn_s = result.status.warn_ns / NS_PER_S
-        steps = np.diff(result.timeline_ns)
-        keep = steps > 0
-        intervals = steps[keep] / NS_PER_S
-        # Time on the loop's own line: after a clock reset the sequence goes on where it was.
-        elapsed = np.cumsum(steps[keep]) / NS_PER_S
-        if intervals.size > _PLOT_POINTS:
-            x, low, high = _envelope(elapsed, intervals, _PLOT_POINTS // 4)
-            timeline.fill_between(x, low, high, step='post', color='tab:blue', alpha=0.35,
-                                  lw=0, label='min-max per bin')
-            timeline.plot(x, high, drawstyle='steps-post', color='tab:blue', lw=0.6)
-        elif intervals.size:
-            timeline.plot(elapsed, intervals, '.-', color='tab:blue', ms=2, lw=0.5,
-                          label='interval')
-        over = intervals > result.mati_ns / NS_PER_S
-        if over.any():
-            timeline.plot(elapsed[over], intervals[over], 'x', color='tab:red', ms=6,
-                          label=f'{int(over.sum())} violation(s)')
-        timeline.axhline(mati_s, color='tab:red', lw=1.2, label=f'MATI {mati_s:.4g} s')
-        timeline.axhline(warn_s, color='tab:orange', lw=1, ls='--',
-                         label=f'warn {warn_s:.4g} s')
-        exact = '' if result.timeline_exact else ' (reorder window: sorted stamps)'
-        timeline.set_title(f'{result.name}: transmission intervals{exact}', fontsize=10)
-        timeline.set_xlabel('time since the first transmission [s]')
-        timeline.set_ylabel('interval [s]')
-        timeline.grid(alpha=0.3)
-        top = max(float(intervals.max()) if intervals.size else 0.0, mati_s)
-        timeline.set_ylim(0.0, top * 1.3)  # room for the legend above the data
-        timeline.legend(fontsize=7, loc='upper right', ncol=4)
-        if intervals.size:
-            histogram.hist(intervals, bins=np.linspace(0.0, top * 1.05, 60),
-                           color='tab:blue', orientation='horizontal', log=True)
-            histogram.set_xlim(left=0.5)
-        histogram.axhline(mati_s, color='tab:red', lw=1.2)
-        histogram.axhline(warn_s, color='tab:orange', lw=1, ls='--')
-        histogram.set_xlabel('count')
-        histogram.set_title('histogram', fontsize=10)
-        histogram.grid(alpha=0.3)
-        histogram.sharey(timeline)
-    fig.tight_layout()
-    temp = target.with_name(f'.{target.name}.part')
-    try:
-        target.parent.mkdir(parents=True, exist_ok=True)
-        fig.savefig(temp, format=kind, dpi=110)
-        os.replace(temp, target)
-    except OSError as exc:
-        try:
-            temp.unlink(missing_ok=True)
-        except OSError:
-            pass  # e.g. the directory is not one: there is no temporary file either
-        raise ConfigError(f'--plot {target}: cannot write: {exc.strerror or exc}') from None
-    return target
-
-
-# --------------------------------------------------------------------------------------------
-# Command line
-
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """Arguments of ``mati replay``."""
-    parser.add_argument('bags', type=Path, nargs='+', metavar='BAG',
-                        help='.mcap file or rosbag2 directory; several are read in order as '
-                             'one stream')
-    parser.add_argument('--config', type=Path, required=True, metavar='LOOPS.yaml',
-                        help='loop config (the one the node uses)')
-    parser.add_argument('--json', action='store_true',
-                        help='print one JSON document on stdout instead of the table')
-    parser.add_argument('--plot', type=Path, metavar='FILE.png',
-                        help='draw the interval timeline and a histogram per loop')
-    parser.add_argument('--stamp', choices=STAMP_SOURCES,
-                        help="transmission time: the header stamp or the receive (log) time "
-                             "(default: each channel's stamp in the config)")
-    parser.add_argument('--no-cache', action='store_true',
-                        help='neither read nor write the certificate cache')
-
-
-def run(args: argparse.Namespace) -> int:
-    """Run ``mati replay``; return 0 (no violation), 1 (violations) or raise MatiError."""
-    from mati_monitor.cli.progress import Progress
-
-    if args.plot is not None:
-        check_plot_path(args.plot)  # before the work, not after it
-    # A bag names its topics fully; a relative name of the config is taken as the node would
-    # take it in the root namespace.
-    loops = [resolve_topics(loop, root_topic_name) for loop in load_loops(args.config)]
-    plans = [plan_loop(loop, use_cache=not args.no_cache) for loop in loops]
-    bar: Progress | None = None
-
-    def progress(done: int, total: int, label: str) -> None:
-        nonlocal bar
-        if total < _PROGRESS_MIN:
-            return
-        if bar is None:
-            bar = Progress(total, label=label)
-        bar.update(done, label=label)
-
-    try:
-        results = replay_bags(args.bags, loops, stamp=args.stamp, plans=plans,
-                              progress=progress)
-    finally:
-        if bar is not None:
-            bar.close()
-    for line in check_coverage(results):
-        print(f'mati replay: warning: {line}', file=sys.stderr)
-    if args.plot is not None:
-        plot_replay(results, args.plot)
-    if args.json:
-        json.dump(_json_safe(report_json(results, args.bags)), sys.stdout, indent=1)
-        sys.stdout.write('\n')
-    else:
-        print(format_report(results, args.bags))
-        if args.plot is not None:
-            print(f'plot written to {args.plot}')
-    return EXIT_VIOLATIONS if any(result.violations for result in results) else EXIT_OK

@@ -7,8 +7,8 @@ and a report.
 import math
 import time
 
-__all__ = ['NS_PER_S', 'seconds', 'format_seconds', 'format_stamp', 'format_stamp_exact',
-           'format_interval_exact']
+__all__ = ['NS_PER_S', 'seconds', 'format_seconds', 'format_fixed', 'format_stamp',
+           'format_stamp_exact', 'format_interval_exact']
 
 NS_PER_S = 1_000_000_000
 
@@ -29,6 +29,16 @@ def format_seconds(ns: int | float | None, digits: int = 4, missing: str = '-') 
     if ns is None or (isinstance(ns, float) and not math.isfinite(ns)):
         return missing
     return f'{ns / NS_PER_S:.{digits}g}'
+
+
+def format_fixed(value: float | None, digits: int = 4, missing: str = '-') -> str:
+    """Format a value already in seconds (or any float) with ``digits`` decimals.
+
+    ``missing`` stands for None and non-finite values.
+    """
+    if value is None or not math.isfinite(value):
+        return missing
+    return f'{value:.{digits}f}'
 
 
 def format_stamp(ns: int) -> str:

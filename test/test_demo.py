@@ -16,16 +16,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mati_monitor.bag.mcap_io import open_bag
-from mati_monitor.bag.recorder import VIOLATION_METADATA
-from mati_monitor.demo.supervise import (
-    BAND_NS,
-    LoopView,
-    ScheduleSettings,
-    TransmissionSchedule,
-    _prepare_out,
-    format_table,
-)
+from mati_monitor.bag import VIOLATION_METADATA, open_bag
+from mati_monitor.demo.analysis import LoopView
+from mati_monitor.demo.schedule import BAND_NS, ScheduleSettings, TransmissionSchedule
+from mati_monitor.demo.supervise import _prepare_out, format_table
 from mati_monitor.errors import ConfigError
 from ros_harness import next_domain_id, node_env
 
@@ -86,7 +80,7 @@ def test_table_shows_the_status():
 def test_analysis_counts_intervals_and_late_deliveries(tmp_path):
     from types import SimpleNamespace
 
-    from mati_monitor.demo.supervise import analyse
+    from mati_monitor.demo.analysis import analyse
 
     out = _prepare_out(tmp_path / 'demo')
     t0, ms = 1_000_000_000_000, 1_000_000
@@ -101,7 +95,8 @@ def test_analysis_counts_intervals_and_late_deliveries(tmp_path):
     (out / 'plant.csv').write_text('stamp_ns,x1,x2,u1,kick\n'
                                    f'{t0},1,-0.5,0,0\n{t0 + 500 * ms},0.6,-0.2,0.1,0\n')
     plan = SimpleNamespace(mati_ns=MATI_NS, mati_s=MATI_NS / 1e9, delta=0.1, k=0.89,
-                           baseline_mati_s=0.1399, verified='exact', protocol='TOD')
+                           baseline_mati_s=0.1399, verified='exact', protocol='TOD',
+                           config=SimpleNamespace(warn_ratio=0.8))
     final = LoopView('WARN', 'WARN', {'mati_s': repr(MATI_NS / 1e9), 'violations': '2',
                                       'transmissions': '5'}, t0 + 1100 * ms, 0.0)
     args = SimpleNamespace(protocol='TOD', seed=1, duration=8.0)

@@ -1,6 +1,6 @@
 """``mati replay``: exact verdicts on generated bags, errors, output forms, node agreement.
 
-Bags are written with :class:`~mati_monitor.bag.mcap_io.BagWriter` (or rosbags, for a rosbag2
+Bags are written with :class:`~mati_monitor.bag.writer.BagWriter` (or rosbags, for a rosbag2
 directory) from real CDR bytes of ``rclpy.serialization.serialize_message`` (no rclpy.init),
 with planned stamps, so that every interval, and with it every verdict, is known exactly.
 """
@@ -20,12 +20,11 @@ from rosbags.rosbag2 import Writer as RosbagsWriter
 from rosbags.typesys import Stores, get_typestore
 from std_msgs.msg import Header, String
 
-from mati_monitor.bag.mcap_io import BagWriter
-from mati_monitor.bag.recorder import VIOLATION_METADATA, EventRecorder
+from mati_monitor.bag import VIOLATION_METADATA, BagWriter, EventRecorder
 from mati_monitor.cli.main import main
 from mati_monitor.loops import load_loops
-from mati_monitor.monitor.core import Violation
-from mati_monitor.replay import TABLE_VIOLATIONS, _json_safe, replay_bags, report_json
+from mati_monitor.monitor import Violation
+from mati_monitor.replay import TABLE_VIOLATIONS, json_safe, replay_bags, report_json
 from mati_monitor.units import NS_PER_S
 
 MS = 1_000_000
@@ -201,8 +200,8 @@ def test_json_structure(tmp_path, capsys):
     with BagWriter(empty, fsync=False) as writer:
         writer.add_message('/t/x1', 'std_msgs/msg/Header', _cdr('/t/x1', BASE), BASE, BASE)
     config = _config(tmp_path, topics=('/t/x1',))
-    out = json.dumps(_json_safe(report_json(replay_bags([empty], load_loops(config)),
-                                            [empty])), allow_nan=False)
+    out = json.dumps(json_safe(report_json(replay_bags([empty], load_loops(config)),
+                                           [empty])), allow_nan=False)
     loop = json.loads(out)['loops'][0]
     assert loop['transmissions'] == 1 and loop['max_interval_s'] is None
     code, out, err = _replay(capsys, empty, '--config', config, '--json')
@@ -322,7 +321,7 @@ def test_plot_is_written_under_a_temporary_name(tmp_path, capsys):
 
 
 def test_unusable_plot_path_is_refused_before_the_work(tmp_path, capsys, monkeypatch):
-    import mati_monitor.replay as replay_module
+    import mati_monitor.cli.replay as replay_module
 
     bag = _write(tmp_path / 'run.mcap', _plan(STEPS))
     blocker = tmp_path / 'a_file'
@@ -583,7 +582,7 @@ def test_node_and_replay_agree_on_the_same_stream(tmp_path, capsys):
     # The node's own mati_violation records in the files: one per violation it reported,
     # the two in-stream gaps (found as silences by its clock) and the final silence.
     assert loop['recorded_violations'] == int(node['violations'])
-    from mati_monitor.bag.mcap_io import open_bag
+    from mati_monitor.bag import open_bag
     with open_bag(log_dir / 'lp') as bag:
         records = [record for _, record in bag.metadata(VIOLATION_METADATA)]
     assert sorted(int(record['prev_stamp_ns']) for record in records) == sorted(

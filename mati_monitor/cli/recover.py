@@ -35,7 +35,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run ``mati recover``."""
-    from mati_monitor.bag.mcap_io import recover
+    from mati_monitor.bag import recover
 
     result = recover(args.file, args.output)
     notes = []

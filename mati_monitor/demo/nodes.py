@@ -11,7 +11,7 @@ cross the network):
   its initial state until the first control value arrives, so that the open-loop unstable
   plant does not drift while the others start.
 - **network** keeps the newest sample of each node, and at the instants of a seeded
-  :class:`~mati_monitor.demo.supervise.TransmissionSchedule` transmits one node (TOD: the
+  :class:`~mati_monitor.demo.schedule.TransmissionSchedule` transmits one node (TOD: the
   largest error ``|y_i - y_hat_i|``; RR: in turn) as a PointStamped on its ``/ncs`` topic,
   stamped with the transmission time. It logs every transmission to a CSV file (the ground
   truth the demo compares the monitor's verdicts with).
@@ -35,42 +35,22 @@ from pathlib import Path
 
 import numpy as np
 
+from mati_monitor.demo.schedule import (
+    ScheduleSettings,
+    TransmissionSchedule,
+    choose_node,
+    rk4_step,
+    static_feedback,
+)
 from mati_monitor.errors import EXIT_OK, EXIT_USAGE, MatiError
 from mati_monitor.units import NS_PER_S
 
-__all__ = ['main', 'rk4_step', 'choose_node', 'static_feedback']
+__all__ = ['main', 'build_parser', 'run_plant', 'run_network', 'run_controller']
 
 #: Topic of the control value, plant-side.
 INPUT_TOPIC = '/ncs/u'
 #: Exit code when the nodes around did not show up in time.
 EXIT_NOT_READY = 3
-
-
-def rk4_step(A: np.ndarray, Bu: np.ndarray, x: np.ndarray, dt: float) -> np.ndarray:
-    """One classical Runge-Kutta step of ``x' = A x + Bu`` with ``Bu`` held (zero-order hold)."""
-    k1 = A @ x + Bu
-    k2 = A @ (x + 0.5 * dt * k1) + Bu
-    k3 = A @ (x + 0.5 * dt * k2) + Bu
-    k4 = A @ (x + dt * k3) + Bu
-    return x + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-
-
-def choose_node(protocol: str, errors: list[float], count: int) -> int:
-    """The node that gets the next slot.
-
-    Parameters
-    ----------
-    protocol : {'TOD', 'RR'}
-        Try-once-discard (the largest error ``|y_i - y_hat_i|``, ties to the lower index) or
-        round robin (in turn, starting with node 0).
-    errors : list of float
-        The current error norm of each node.
-    count : int
-        How many transmissions came before this one.
-    """
-    if protocol == 'RR':
-        return count % len(errors)
-    return max(range(len(errors)), key=lambda i: (errors[i], -i))
 
 
 # ---------------------------------------------------------------------- process plumbing
@@ -175,22 +155,6 @@ def _set_stamp(header, stamp_ns: int) -> None:
 
 def _stamp_ns(header) -> int:
     return header.stamp.sec * NS_PER_S + header.stamp.nanosec
-
-
-def static_feedback(model) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray,
-                                 list[list[int]]]:
-    """(A_P, B_P, C_P, D_C, nodes) of a static-output-feedback model with networked outputs."""
-    from mati_monitor.errors import ModelError
-
-    plant = model.plant
-    if plant is None or model.networked != 'outputs' or plant['Ac'].size:
-        raise ModelError(f'{model.source}: the demo needs a plant with a static controller '
-                         '(controller: D only) and networked outputs')
-    nodes = [list(node) for node in model.nodes]
-    if any(len(node) > 3 for node in nodes) or plant['Bp'].shape[1] > 3:
-        raise ModelError(f'{model.source}: the demo carries at most 3 values per node and '
-                         'per input')
-    return plant['Ap'], plant['Bp'], plant['Cp'], plant['Dc'], nodes
 
 
 # ---------------------------------------------------------------------- plant
@@ -358,7 +322,6 @@ def run_network(args: argparse.Namespace) -> int:
     from rclpy.qos import QoSProfile, ReliabilityPolicy
 
     from mati_monitor.certify.model import load_model
-    from mati_monitor.demo.supervise import ScheduleSettings, TransmissionSchedule
 
     _, _, _, _, nodes = static_feedback(load_model(args.model))
     if len(args.topics) != len(nodes):
