@@ -34,7 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mati_monitor.bag.mcap_io import BagWriter, open_bag
+from mati_monitor.bag import BagWriter, open_bag
 from mati_monitor.cli.main import main as mati_main
 from mati_monitor.loops import load_loops, monitor_for
 from mati_monitor.plan import plan_loop

@@ -11,7 +11,8 @@ __all__ = [
     'shown', 'finite_number',
     'EXIT_OK', 'EXIT_VIOLATIONS', 'EXIT_USAGE', 'EXIT_INTERRUPTED',
     'MatiError', 'ModelError', 'ExpressionError', 'ConfigError', 'CertificationError',
-    'VerificationError', 'BagError', 'RecorderError',
+    'VerificationError', 'BagError', 'BagNotFoundError', 'UnreadableBagError', 'TruncatedBagError',
+    'UnsupportedBagError', 'MalformedRecordError', 'TopicNotFoundError', 'RecorderError',
 ]
 
 #: Success (``mati replay``: no violation found).
@@ -71,6 +72,32 @@ class VerificationError(CertificationError):
 
 class BagError(MatiError, OSError):
     """A recorded bag is missing, corrupt, or lacks a topic the configuration names."""
+
+
+class BagNotFoundError(BagError):
+    """A bag path, or a file a rosbag2 directory lists, does not exist."""
+
+
+class UnreadableBagError(BagError):
+    """A bag file cannot be opened, or is not an MCAP file at all (no magic, no header)."""
+
+
+class TruncatedBagError(BagError):
+    """An MCAP file ends early, without its footer (writer killed): ``mati recover`` it."""
+
+
+class UnsupportedBagError(BagError):
+    """A bag uses what this reader does not handle: another storage, chunk compression or
+    message encoding, or a topic whose header stamp cannot be read."""
+
+
+class MalformedRecordError(BagError):
+    """An MCAP record is corrupt (it runs past its region, fails its CRC or does not parse), or a
+    message in it has no readable header stamp."""
+
+
+class TopicNotFoundError(BagError):
+    """A bag lacks a topic that was asked for."""
 
 
 class RecorderError(MatiError, OSError):

@@ -6,23 +6,24 @@ import numpy as np
 import pytest
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from geometry_msgs.msg import PoseStamped
+from geometry_msgs.msg import PointStamped, PoseStamped
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from rclpy import serialization
 from sensor_msgs.msg import Imu
-from std_msgs.msg import Header
+from std_msgs.msg import Header, String
 
+from mati_monitor.bag import cdr
 from mati_monitor.bag.cdr import (
-    MalformedMessage,
     MalformedMessageError,
     gather_u64_le,
     has_header,
     header_stamp_ns,
     header_stamps_at,
     header_stamps_ns,
+    starts_with_header,
 )
-from mati_monitor.errors import ConfigError, MatiError
+from mati_monitor.errors import ConfigError, MatiError, UnsupportedBagError
 
 STAMPS = [(0, 0), (1, 999_999_999), (1_765_000_000, 123_456_789), (-2, 300_000_000),
           (2**31 - 1, 999_999_999), (-2**31, 0)]
@@ -64,7 +65,6 @@ def test_big_endian_stamp(sec, nanosec):
 
 
 def test_malformed_messages_raise_one_error_type():
-    assert MalformedMessage is MalformedMessageError
     with pytest.raises(MalformedMessageError, match='too short'):
         header_stamp_ns(b'\x00\x01\x00\x00\x01\x00\x00\x00')
     with pytest.raises(MalformedMessageError, match='encapsulation 0x0003'):
@@ -178,3 +178,70 @@ def test_has_header_unknown_type():
         has_header('no_such_pkg/msg/Nothing')
     # A given definition needs no installed type.
     assert not has_header('no_such_pkg/msg/Nothing', 'int32 a\n')
+
+
+def test_starts_with_header_looks_at_the_first_field_type_only():
+    assert starts_with_header('std_msgs/msg/Header', [])
+    assert starts_with_header('std_msgs/Header', ['builtin_interfaces/Time', 'string'])
+    assert starts_with_header('a/msg/B', ['std_msgs/Header', 'int8'])
+    assert starts_with_header('a/msg/B', iter(['std_msgs/msg/Header']))
+    assert not starts_with_header('a/msg/B', ['int8', 'std_msgs/Header'])
+    assert not starts_with_header('a/msg/B', ['sequence<std_msgs/Header>'])
+    assert not starts_with_header('a/msg/B', [])
+    with pytest.raises(ConfigError, match='not of the form'):
+        starts_with_header('B', ['std_msgs/Header'])
+
+
+def test_node_and_replay_decide_header_stamps_by_one_rule(tmp_path, monkeypatch):
+    """The node (``ros.graph.has_header``, from the installed definition) and replay (from the
+    bag's schema) both come to :func:`starts_with_header`, and agree: a Header first field
+    named ``header``, one named otherwise, a bare Header and a type without one."""
+    from mati_monitor.bag import BagWriter, open_bag
+    from mati_monitor.ros import graph
+
+    share = tmp_path / 'prefix' / 'share' / 'mati_test_msgs' / 'msg'
+    share.mkdir(parents=True)
+    (share / 'Tagged.msg').write_text('uint8 KIND=1\nstd_msgs/Header source  # not "header"\n'
+                                      'int8 x\n')
+    monkeypatch.setenv('AMENT_PREFIX_PATH', str(tmp_path / 'prefix'))
+    stamp = serialization.serialize_message(_header(5, 6))
+    cases = {  # type: (expected, a message of it)
+        'geometry_msgs/msg/PointStamped': (True, serialization.serialize_message(
+            PointStamped(header=_header(5, 6)))),
+        'mati_test_msgs/msg/Tagged': (True, stamp + b'\x07'),
+        'std_msgs/msg/Header': (True, stamp),
+        'std_msgs/msg/String': (False, serialization.serialize_message(String(data='x'))),
+    }
+    asked = []
+    rule = cdr.starts_with_header
+
+    def spy(msg_type, field_types):
+        decision = rule(msg_type, field_types)
+        asked.append((msg_type, decision))
+        return decision
+
+    monkeypatch.setattr(cdr, 'starts_with_header', spy)
+    path = tmp_path / 'rule.mcap'
+    with BagWriter(path) as writer:
+        for number, (msg_type, (_, data)) in enumerate(cases.items()):
+            writer.add_message(f'/t{number}', msg_type, data, 10**9, 10**9)
+    node_side = {}
+    for msg_type, (expected, _) in cases.items():
+        asked.clear()
+        node_side[msg_type] = graph.has_header(msg_type)
+        assert asked == [(msg_type, expected)]
+    # Replay reads the schema stored in the bag: the .msg file is not needed any more.
+    monkeypatch.delenv('AMENT_PREFIX_PATH')
+    with pytest.raises(ConfigError):
+        graph.has_header('mati_test_msgs/msg/Tagged')
+    with open_bag(path) as bag:
+        for number, (msg_type, (expected, _)) in enumerate(cases.items()):
+            asked.clear()
+            topic = f'/t{number}'
+            if expected:
+                assert bag.stamps([topic])[topic].tolist() == [5 * 10**9 + 6]
+            else:
+                with pytest.raises(UnsupportedBagError, match='does not start with a std_msgs'):
+                    bag.stamps([topic])
+            assert asked == [(msg_type, expected)]
+            assert node_side[msg_type] is expected

@@ -25,8 +25,7 @@ from rosbags.typesys import Stores, get_typestore
 from sensor_msgs.msg import Imu
 from std_msgs.msg import Header
 
-from mati_monitor.bag.cdr import header_stamp_ns
-from mati_monitor.bag.mcap_io import (
+from mati_monitor.bag import (
     LIBRARY,
     BagWriter,
     SplitWriter,
@@ -34,7 +33,17 @@ from mati_monitor.bag.mcap_io import (
     open_bag,
     recover,
 )
-from mati_monitor.errors import BagError, ConfigError
+from mati_monitor.bag.cdr import header_stamp_ns
+from mati_monitor.errors import (
+    BagError,
+    BagNotFoundError,
+    ConfigError,
+    MalformedRecordError,
+    TopicNotFoundError,
+    TruncatedBagError,
+    UnreadableBagError,
+    UnsupportedBagError,
+)
 
 BASE_NS = 1_765_000_000_000_000_000
 LAYOUTS = [
@@ -217,13 +226,13 @@ def test_malformed_and_headerless_topics(tmp_path):
         writer.add_message('/s', 'std_msgs/msg/String', b'\x00\x01\x00\x00\x01\x00\x00\x00\x00',
                            4, 4)
     with open_bag(tmp_path / 'bad.mcap') as bag:
-        with pytest.raises(BagError, match='malformed messages .*1 on /h'):
+        with pytest.raises(MalformedRecordError, match='malformed messages .*1 on /h'):
             bag.stamps(['/h'])
         assert bag.stamps(['/h'], on_malformed='drop')['/h'].tolist() == [BASE_NS, BASE_NS]
-        with pytest.raises(BagError, match='/s .*does not start with a std_msgs/Header'):
+        with pytest.raises(UnsupportedBagError, match='/s .*does not start with a std_msgs/'):
             bag.stamps(['/s'])
         assert bag.stamps(['/s'], stamp='receive')['/s'].tolist() == [4]
-        with pytest.raises(BagError, match='no topic /missing'):
+        with pytest.raises(TopicNotFoundError, match='no topic /missing'):
             bag.stamps(['/missing'])
         with pytest.raises(ConfigError, match='stamp'):
             bag.stamps(['/h'], stamp='source')
@@ -252,7 +261,7 @@ def test_reading_errors_are_one_line_bag_errors(tmp_path):
     cases['damaged'] = tmp_path / 'damaged.mcap'
     (tmp_path / 'emptydir').mkdir()
     cases['emptydir'] = tmp_path / 'emptydir'
-    messages = {}
+    messages, kinds = {}, {}
     for name, path in cases.items():
         with pytest.raises(BagError) as error:
             with open_bag(path) as bag:
@@ -260,6 +269,11 @@ def test_reading_errors_are_one_line_bag_errors(tmp_path):
         text = str(error.value)
         assert '\n' not in text and str(path) in text, (name, text)
         messages[name] = text
+        kinds[name] = type(error.value)
+    assert kinds == {'missing': BagNotFoundError, 'empty': UnreadableBagError,
+                     'text': UnreadableBagError, 'cut': TruncatedBagError,
+                     'corrupt': MalformedRecordError, 'damaged': MalformedRecordError,
+                     'emptydir': BagNotFoundError}
     assert 'no such file' in messages['missing']
     assert 'not an MCAP file' in messages['text']
     assert 'recover' in messages['cut']
@@ -310,6 +324,30 @@ def test_directory_of_split_files(tmp_path):
         assert sum(1 for _ in reader.messages()) > 0
 
 
+@pytest.mark.parametrize('compression', ['none', 'zstd'])
+def test_bytes_written_counts_the_open_chunk_uncompressed(tmp_path, compression):
+    # What a split compares with max_bytes: the file so far plus the chunk still in memory,
+    # whose uncompressed size the chunk record states once it is written.
+    path = tmp_path / 'size.mcap'
+    writer = BagWriter(path, chunk_size=1 << 20, compression=compression,
+                       flush_interval_s=1000.0)
+    messages = [m for m in _sample(200) if m[0] == '/header']
+    for topic, msg_type, data, log_ns, pub_ns in messages[:60]:
+        writer.add_message(topic, msg_type, data, log_ns, pub_ns)
+    writer.add_metadata('between', {'k': 'v'})  # written at once, beside the open chunk
+    for topic, msg_type, data, log_ns, pub_ns in messages[60:]:
+        writer.add_message(topic, msg_type, data, log_ns, pub_ns)
+    counted = writer.bytes_written
+    writer.flush()
+    on_disk = writer.temp_path.stat().st_size
+    assert writer.bytes_written == on_disk
+    writer.finish()
+    with open(path, 'rb') as stream:
+        (chunk,) = make_reader(stream).get_summary().chunk_indexes
+    assert counted == chunk.chunk_start_offset + chunk.uncompressed_size
+    assert on_disk > chunk.chunk_start_offset + chunk.chunk_length  # the message indexes
+
+
 def test_temporary_name_then_rename(tmp_path):
     path = tmp_path / 'event.mcap'
     writer = BagWriter(path)
@@ -341,7 +379,7 @@ def test_temporary_name_then_rename(tmp_path):
 
 _KILLED_WRITER = textwrap.dedent("""
     import struct, sys, time
-    from mati_monitor.bag.mcap_io import BagWriter
+    from mati_monitor.bag import BagWriter
 
     def header(i):
         return b'\\x00\\x01\\x00\\x00' + struct.pack('<iII', i, 0, 5) + b'base\\x00'
@@ -372,7 +410,7 @@ def test_recover_after_sigkill(tmp_path):
     assert proc.returncode == -signal.SIGKILL
     part = tmp_path / 'killed.mcap.part'
     assert part.exists() and not final.exists()
-    with pytest.raises(BagError, match='no footer'):
+    with pytest.raises(TruncatedBagError, match='no footer'):
         open_bag(part)
     result = recover(part)
     assert result.path == final
@@ -464,14 +502,14 @@ def test_recover_never_overwrites_by_default(tmp_path):
 def test_recover_cleans_up_its_temporary_files_on_a_write_failure(tmp_path, monkeypatch):
     import errno
 
-    from mati_monitor.bag import mcap_io
+    from mati_monitor.bag import writer
 
     source = _write(tmp_path / 'full.mcap', _sample(20))
 
     def full_disk(self):
         raise OSError(errno.ENOSPC, 'No space left on device')
 
-    monkeypatch.setattr(mcap_io.BagWriter, 'finish', full_disk)
+    monkeypatch.setattr(writer.BagWriter, 'finish', full_disk)
     with pytest.raises(BagError, match='No space left on device') as error:
         recover(source, tmp_path / 'out.mcap')
     assert '\n' not in str(error.value)

@@ -13,17 +13,18 @@ from rclpy.serialization import serialize_message
 from rosbags.highlevel import AnyReader
 from std_msgs.msg import Header
 
-from mati_monitor.bag import recorder as recorder_module
-from mati_monitor.bag.cdr import header_stamp_ns
-from mati_monitor.bag.mcap_io import BagWriter, open_bag
-from mati_monitor.bag.recorder import (
+from mati_monitor.bag import (
     EVENT_METADATA,
     VIOLATION_KEYS,
     VIOLATION_METADATA,
+    BagWriter,
     EventRecorder,
     event_file_name,
+    open_bag,
     prune_logs,
 )
+from mati_monitor.bag import recorder as recorder_module
+from mati_monitor.bag.cdr import header_stamp_ns
 from mati_monitor.errors import ConfigError
 
 T0 = 1_797_197_580_123_000_000  # 2026-12-13T21:33:00.123Z

@@ -12,15 +12,15 @@ more (not normalised) is added as it is.
 """
 
 import struct
-from collections.abc import Sequence
+from collections.abc import Iterable, Iterator, Sequence
 
 import numpy as np
 
 from mati_monitor.errors import MatiError
 
 __all__ = [
-    'MalformedMessageError', 'MalformedMessage', 'STAMP_BYTES', 'header_stamp_ns',
-    'header_stamps_ns', 'header_stamps_at', 'has_header', 'gather_u64_le',
+    'MalformedMessageError', 'STAMP_BYTES', 'header_stamp_ns', 'header_stamps_ns',
+    'header_stamps_at', 'starts_with_header', 'has_header', 'gather_u64_le',
 ]
 
 #: Bytes a message needs for its stamp to be read: encapsulation (4), sec (4), nanosec (4).
@@ -37,10 +37,6 @@ _HEADER_TYPES = frozenset({'std_msgs/Header', 'std_msgs/msg/Header', 'Header'})
 
 class MalformedMessageError(MatiError, ValueError):
     """A serialized message is too short or has an encapsulation other than plain CDR."""
-
-
-#: Short name of :class:`MalformedMessageError`.
-MalformedMessage = MalformedMessageError
 
 
 def header_stamp_ns(data: bytes | bytearray | memoryview) -> int:
@@ -116,7 +112,7 @@ def header_stamps_at(
     """Return header stamps of messages stored at ``offsets`` inside one byte buffer.
 
     This is the vectorised core: no per-message Python work. It is what
-    :class:`mati_monitor.bag.mcap_io.Bag` uses on decompressed chunks and on memory-mapped files.
+    :class:`mati_monitor.bag.reader.Bag` uses on decompressed chunks and on memory-mapped files.
 
     Parameters
     ----------
@@ -187,11 +183,54 @@ def header_stamps_ns(buffers: Sequence[bytes]) -> tuple[np.ndarray, np.ndarray]:
     return header_stamps_at(joined, offsets, lengths)
 
 
+def starts_with_header(msg_type: str, field_types: Iterable[str]) -> bool:
+    """Tell whether :func:`header_stamp_ns` applies to a message type: the one rule.
+
+    It applies to ``std_msgs/msg/Header`` itself and to a type whose first serialized field
+    is of type ``std_msgs/Header``, whatever that field is named: the type alone fixes where
+    the stamp sits (right after the 4-byte CDR encapsulation). An array of headers does not
+    count. The node (from its message class) and replay (from a bag's schema, through
+    :func:`has_header`) both decide by this function, so they agree about every type.
+
+    Parameters
+    ----------
+    msg_type : str
+        ``pkg/msg/Type`` or ``pkg/Type``.
+    field_types : iterable of str
+        The types of the message's serialized fields in order (constants excluded), as a
+        ``.msg`` file spells them or as ``get_fields_and_field_types().values()`` of a rosidl
+        Python class gives them; only the first is looked at.
+
+    Raises
+    ------
+    ConfigError
+        If the type name is malformed.
+    """
+    from mati_monitor.bag.msgdefs import normalize_type
+
+    if normalize_type(msg_type) == 'std_msgs/msg/Header':
+        return True  # a bare Header: its stamp sits where a Header field's would
+    first = next(iter(field_types), None)
+    return first in _HEADER_TYPES
+
+
+def _field_types(definition: str) -> Iterator[str]:
+    """Yield the types of the serialized fields of a ``.msg`` text, in order."""
+    for raw in definition.splitlines():
+        line = raw.split('#', 1)[0].strip()
+        if not line:
+            continue
+        parts = line.split(None, 1)
+        if len(parts) == 2 and '=' in parts[1]:
+            continue  # a constant, not serialized
+        yield parts[0]
+
+
 def has_header(msg_type: str, definition: str | None = None) -> bool:
     """Tell whether the first field of a message type is a ``std_msgs/Header``.
 
-    Only then does :func:`header_stamp_ns` apply. The field's name does not matter, its type
-    fixes where the stamp sits; ``std_msgs/msg/Header`` itself counts as having one.
+    :func:`starts_with_header` applied to the fields of the type's definition (the root
+    type's, not those of the types it depends on).
 
     Parameters
     ----------
@@ -211,14 +250,8 @@ def has_header(msg_type: str, definition: str | None = None) -> bool:
     from mati_monitor.bag.msgdefs import definition_text, normalize_type, root_definition
 
     if normalize_type(msg_type) == 'std_msgs/msg/Header':
-        return True  # a bare Header: its stamp sits where a Header field's would
-    text = root_definition(definition if definition is not None else definition_text(msg_type))
-    for raw in text.splitlines():
-        line = raw.split('#', 1)[0].strip()
-        if not line:
-            continue
-        parts = line.split(None, 1)
-        if len(parts) == 2 and '=' in parts[1]:
-            continue  # a constant, not serialized
-        return parts[0] in _HEADER_TYPES
-    return False
+        fields: Iterable[str] = ()  # the name decides; no definition is looked up
+    else:
+        fields = _field_types(root_definition(
+            definition if definition is not None else definition_text(msg_type)))
+    return starts_with_header(msg_type, fields)

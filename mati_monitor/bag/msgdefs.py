@@ -5,7 +5,7 @@ rosbag2 (``rosbag2_storage_mcap``) writes, for a topic of type ``pkg/msg/Type``,
 the dependencies of one file in sorted order, each introduced by a line of 80 ``=`` and a line
 ``MSG: pkg/Type``. :func:`definition_text` produces the same text from the ``.msg`` files
 found in the install prefixes, without importing rclpy, so that evidence files written by
-:mod:`mati_monitor.bag.mcap_io` open in ``ros2 bag``, Foxglove and ``mcap_ros2``.
+:mod:`mati_monitor.bag.writer` open in ``ros2 bag``, Foxglove and ``mcap_ros2``.
 """
 
 import os

@@ -13,116 +13,42 @@ Recording never raises into the caller: a log directory that cannot be written, 
 disk, disables recording and leaves the reason in :attr:`EventRecorder.error` for the status
 message. Disk use is bounded by ``max_log_bytes``: after each finished file the oldest
 finished evidence files under ``log_dir`` are deleted first (only files named as the
-recorder names them, in their loop's folder: other files in ``log_dir`` are left alone).
+recorder names them, in their loop's folder: other files in ``log_dir`` are left alone;
+the names and the budget live in :mod:`mati_monitor.bag.evidence`).
 
 No ROS import: messages arrive as bytes and times as integer nanoseconds.
 """
 
 import os
-import re
 import threading
-import time
 from collections import deque
 from collections.abc import Callable, Mapping
 from pathlib import Path
-from stat import S_ISREG
 from typing import Any
 
-from mati_monitor.bag.mcap_io import PART_SUFFIX, BagWriter, SplitWriter
+from mati_monitor.bag.evidence import (
+    EVENT_METADATA,
+    STATUS_TOPIC,
+    STATUS_TYPE,
+    VIOLATION_KEYS,
+    VIOLATION_METADATA,
+    event_file_name,
+    evidence_pattern,
+    loop_folder,
+    prune_logs,
+    utc_stamp,
+)
+from mati_monitor.bag.records import PART_SUFFIX
+from mati_monitor.bag.writer import BagWriter, SplitWriter
 from mati_monitor.errors import ConfigError
 
-__all__ = [
-    'EventRecorder', 'RECORD_MODES', 'STATUS_TOPIC', 'STATUS_TYPE', 'VIOLATION_METADATA',
-    'EVENT_METADATA', 'VIOLATION_KEYS', 'event_file_name', 'prune_logs',
-]
+__all__ = ['EventRecorder', 'RECORD_MODES']
 
 #: ``off``: nothing; ``events``: a file per violation window; ``all``: everything, split.
 RECORD_MODES = ('off', 'events', 'all')
-#: Default topic of the loop's own status, stored in event files beside the loop's topics.
-STATUS_TOPIC = '/mati_status'
-STATUS_TYPE = 'diagnostic_msgs/msg/DiagnosticArray'
-#: Metadata record written for each violation.
-VIOLATION_METADATA = 'mati_violation'
-#: Metadata record written when an event file is finished (counts and window).
-EVENT_METADATA = 'mati_event'
-#: Keys every ``mati_violation`` record has (empty string when the caller gave none).
-VIOLATION_KEYS = ('loop', 'kind', 'interval_s', 'mati_s', 'stamp_ns', 'prev_stamp_ns',
-                  'channel', 'prev_channel')
 
 # Bytes charged per buffered message on top of its data (tuple, ints, references).
 _ITEM_OVERHEAD = 120
-_UNSAFE = re.compile(r'[^A-Za-z0-9_.-]+')
-
-
-def _utc(now_ns: int) -> str:
-    seconds, rest = divmod(int(now_ns), 1_000_000_000)
-    return time.strftime('%Y%m%dT%H%M%S', time.gmtime(seconds)) + f'.{rest // 1_000_000:03d}Z'
-
-
-def event_file_name(loop: str, now_ns: int) -> str:
-    """Return ``<UTC time>_<loop>.mcap``, e.g. ``20261213T213300.123Z_arm.mcap``."""
-    return f'{_utc(now_ns)}_{loop}.mcap'
-
-
-def _own_pattern(folder: str) -> re.Pattern[str]:
-    """File names the recorder of the loop folder ``folder`` writes (see :func:`_own_file`)."""
-    return re.compile(r'\d{8}T\d{6}\.\d{3}Z_' + re.escape(folder)
-                      + r'(?:_all)?(?:_\d+)?\.mcap')
-
-
-def _own_file(path: Path) -> bool:
-    """Whether ``path`` is a finished file an :class:`EventRecorder` wrote.
-
-    Its names are ``<UTC>_<loop>.mcap`` (event file), ``<UTC>_<loop>_<n>.mcap`` (an event
-    file whose name was taken) and ``<UTC>_<loop>_all_<n>.mcap`` (``record: all``), always in
-    the folder ``<loop>``: the loop name in the file must be the folder's.
-    """
-    folder = path.parent.name
-    if not folder or _UNSAFE.search(folder) or folder.strip('.') != folder:
-        return False  # not a folder name the recorder makes
-    return _own_pattern(folder).fullmatch(path.name) is not None
-
-
-def prune_logs(
-    log_dir: str | os.PathLike, max_bytes: int, keep: tuple[Path, ...] = (),
-) -> list[Path]:
-    """Delete the oldest finished evidence files under ``log_dir/<loop>/`` beyond ``max_bytes``.
-
-    Only files the recorder writes count and go: in a folder ``<loop>``, names
-    ``<UTC>_<loop>.mcap``, ``<UTC>_<loop>_<n>.mcap`` and ``<UTC>_<loop>_all_<n>.mcap``
-    (the loops of all recorders sharing ``log_dir`` share the budget). Anything else, such
-    as a user's own bag (``log_dir/run1/run1_0.mcap``), is neither counted nor touched, nor
-    are files being written (``.part``) or the files in ``keep`` (the one just finished).
-    Returns the deleted files.
-    """
-    root = Path(log_dir)
-    entries = []
-    for path in root.glob('*/*.mcap'):
-        if not _own_file(path):
-            continue
-        try:
-            info = path.stat()
-        except OSError:
-            continue  # deleted meanwhile (another loop's recorder pruned it)
-        if S_ISREG(info.st_mode):
-            entries.append((info.st_mtime_ns, path.name, path, info.st_size))
-    total = sum(entry[3] for entry in entries)
-    kept = {Path(p) for p in keep}
-    deleted = []
-    for _, _, path, size in sorted(entries):
-        if total <= max_bytes:
-            break
-        if path in kept:
-            continue
-        try:
-            path.unlink()
-        except FileNotFoundError:
-            pass
-        except OSError:
-            continue
-        total -= size
-        deleted.append(path)
-    return deleted
 
 
 class EventRecorder:
@@ -181,7 +107,7 @@ class EventRecorder:
                             ('max_violations_per_file', max_violations_per_file)):
             if value <= 0:
                 raise ConfigError(f'{name} {value} must be positive')
-        safe = _UNSAFE.sub('_', loop).strip('.')
+        safe = loop_folder(loop)
         if not safe:
             raise ConfigError(f'loop name {loop!r} gives no usable file name')
         self.loop = loop
@@ -222,7 +148,7 @@ class EventRecorder:
                 self.directory.mkdir(parents=True, exist_ok=True)
                 if not os.access(self.directory, os.W_OK | os.X_OK):
                     raise PermissionError(f'{self.directory} is not writable')
-                own = _own_pattern(safe)
+                own = evidence_pattern(safe)
                 self.stale_parts = tuple(sorted(
                     path for path in self.directory.glob('*.mcap.part')
                     if own.fullmatch(path.name.removesuffix('.part'))))
@@ -296,7 +222,7 @@ class EventRecorder:
         try:
             if self._split is None:
                 self._split = SplitWriter(
-                    self.directory, f'{_utc(log_ns)}_{self._name}_all', self._split_bytes,
+                    self.directory, f'{utc_stamp(log_ns)}_{self._name}_all', self._split_bytes,
                     on_finish=self._on_finished, **self._writer_options)
             self._split.add_message(topic, msg_type, data, log_ns, pub_ns)
         except Exception as exc:  # noqa: BLE001 - never raise into the hot path
@@ -326,7 +252,7 @@ class EventRecorder:
                 if self.mode == 'all':
                     if self._split is None:
                         self._split = SplitWriter(
-                            self.directory, f'{_utc(now_ns)}_{self._name}_all',
+                            self.directory, f'{utc_stamp(now_ns)}_{self._name}_all',
                             self._split_bytes, on_finish=self._on_finished,
                             **self._writer_options)
                     self._split.add_metadata(VIOLATION_METADATA, record)
