@@ -12,8 +12,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from mati_monitor.errors import ConfigError
-from mati_monitor.monitor.core import (
-    NS_PER_S,
+from mati_monitor.monitor import (
     ChannelSpec,
     GapClosed,
     Level,
@@ -25,6 +24,7 @@ from mati_monitor.monitor.core import (
     Violation,
     WarnInterval,
 )
+from mati_monitor.units import NS_PER_S
 
 MS = 1_000_000
 MATI = 100 * MS            # 0.1 s
@@ -88,7 +88,7 @@ def test_monitor_validation():
 
 
 def test_core_imports_no_ros():
-    code = ('import sys, mati_monitor.monitor.core, mati_monitor.loops, '
+    code = ('import sys, mati_monitor.monitor, mati_monitor.loops, '
             'mati_monitor.monitor.quantiles; '
             'print([m for m in sys.modules if m.split(".")[0] in '
             '("rclpy", "std_msgs", "diagnostic_msgs", "rosidl_runtime_py")])')

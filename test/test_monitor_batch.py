@@ -4,21 +4,20 @@ The property tests draw streams with every case the core distinguishes -- regula
 and violating intervals, duplicates, zero stamps, stamps shared by channels, late stamps,
 jumps back of the clock, round-robin order -- cut into batches with deadline checks between
 them (so that gaps reported as silences are closed inside a batch), and compare the events
-and the complete internal state (every slot, quantile histograms cell by cell) after each
-batch. The block sizes of the vectorised path are drawn as well, down to one message, so that
-block ends, resets at block starts and the per-message runs after resets are all exercised.
+and the complete public snapshot (``LoopMonitor.snapshot()``: counts, statistics, latches,
+level, the reorder buffer, quantile histograms cell by cell) after each batch. The block
+sizes of the vectorised path are drawn as well, down to one message, so that block ends,
+resets at block starts and the per-message runs after resets are all exercised.
 """
 
 import dataclasses
-from collections import deque
 
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from mati_monitor.monitor import core as monitor_module
-from mati_monitor.monitor.core import (
+from mati_monitor.monitor import (
     ChannelSpec,
     GapClosed,
     Level,
@@ -26,53 +25,48 @@ from mati_monitor.monitor.core import (
     LoopMonitor,
     MonitorSettings,
     OrderError,
+    QuantileSketch,
+    SketchSnapshot,
     TimeReset,
     Violation,
     WarnInterval,
 )
-from mati_monitor.monitor.quantiles import QuantileSketch
+from mati_monitor.monitor import batch as batch_module
 
 T0 = 10_000_000
 
 
 # ---------------------------------------------------------------- helpers
 
-def _sketch_state(sketch: QuantileSketch) -> tuple:
-    return (bytes(sketch._counts), _typed(sketch.count), _typed(sketch.total),
-            _typed(sketch.min), _typed(sketch.max))
-
-
 def _typed(value):
-    """A value with its type, so that a numpy integer never passes for a Python int."""
+    """A value with its type, so that a numpy integer never passes for a Python int.
+
+    Dataclasses (snapshots, events) are expanded field by field; histogram cells come from
+    an ``array('q')`` and are compared as they are.
+    """
+    if isinstance(value, SketchSnapshot):
+        return (value.counts, _typed(value.count), _typed(value.total), _typed(value.min),
+                _typed(value.max))
+    if dataclasses.is_dataclass(value):
+        return (type(value).__name__,
+                tuple(_typed(getattr(value, f.name)) for f in dataclasses.fields(value)))
     if isinstance(value, (list, tuple)):
         return tuple(_typed(item) for item in value)
     return (type(value).__name__, value)
 
 
-def _state(mon: LoopMonitor) -> dict:
-    """Every slot of the monitor, with sketches and channels expanded."""
-    out = {}
-    for slot in LoopMonitor.__slots__:
-        value = getattr(mon, slot)
-        if slot == '_intervals':
-            value = _sketch_state(value)
-        elif slot == '_channels':
-            value = [tuple(_sketch_state(getattr(chan, key)) if key == 'sketch'
-                           else _typed(getattr(chan, key)) for key in chan.__slots__)
-                     for chan in value]
-        elif isinstance(value, (deque, list)):
-            value = _typed(list(value))
-        elif not dataclasses.is_dataclass(value):
-            value = _typed(value)
-        out[slot] = value
-    return out
+def _sketch_state(sketch: QuantileSketch) -> tuple:
+    return _typed(sketch.snapshot())
+
+
+def _state(mon: LoopMonitor) -> tuple:
+    """The monitor's complete public snapshot, typed."""
+    return _typed(mon.snapshot())
 
 
 def _event_fields(events) -> list:
     """Events as (class, typed fields), so that int fields must be Python ints."""
-    return [(type(event).__name__, tuple(_typed(getattr(event, f.name))
-                                         for f in dataclasses.fields(event)))
-            for event in events]
+    return [_typed(event) for event in events]
 
 
 def _pair(channels: int, nodes: int, **kwargs) -> tuple[LoopMonitor, LoopMonitor]:
@@ -85,9 +79,9 @@ def _loop(mon: LoopMonitor, stamps, chans, recv) -> tuple[list, np.ndarray]:
     events, used = [], np.zeros(len(stamps), dtype=bool)
     for number, (stamp, chan, when) in enumerate(zip(stamps.tolist(), chans.tolist(),
                                                      recv.tolist(), strict=True)):
-        before = mon._transmissions
+        before = mon.transmissions
         events += mon.observe(stamp, chan, when)
-        used[number] = mon._transmissions != before
+        used[number] = mon.transmissions != before
     return events, used
 
 
@@ -159,11 +153,11 @@ def _streams(draw):
 
 def _set_blocks(blocks) -> tuple:
     names = ('_FIRST_BLOCK', '_MAX_BLOCK', '_SCALAR_RUN', '_MAX_SCALAR_RUN')
-    old = tuple(getattr(monitor_module, name) for name in names)
+    old = tuple(getattr(batch_module, name) for name in names)
     first, largest, run, longest = blocks
     for name, value in zip(names, (first, max(first, largest), run, max(run, longest)),
                            strict=True):
-        setattr(monitor_module, name, value)
+        setattr(batch_module, name, value)
     return old
 
 

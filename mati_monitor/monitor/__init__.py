@@ -1,1 +1,35 @@
-"""The pure interval monitor of a loop (no ROS): events, settings, scalar and vectorised paths."""
+"""The pure interval monitor of a loop (no ROS): events, settings, scalar and vectorised paths.
+
+- :mod:`~mati_monitor.monitor.events`: levels, events, status and snapshot records;
+- :mod:`~mati_monitor.monitor.settings`: :class:`MonitorSettings`, the channels;
+- :mod:`~mati_monitor.monitor.rules`: the classification and latch rules both paths call;
+- :mod:`~mati_monitor.monitor.core`: :class:`LoopMonitor` and its per-message path;
+- :mod:`~mati_monitor.monitor.batch`: its vectorised path (``observe_many``);
+- :mod:`~mati_monitor.monitor.text`: the status message;
+- :mod:`~mati_monitor.monitor.quantiles`: the interval statistics in bounded memory.
+"""
+
+from mati_monitor.monitor.core import LoopMonitor
+from mati_monitor.monitor.events import (
+    ChannelSnapshot,
+    ChannelStatus,
+    Event,
+    GapClosed,
+    Level,
+    LevelChange,
+    LoopStatus,
+    MonitorSnapshot,
+    OrderError,
+    TimeReset,
+    Violation,
+    WarnInterval,
+)
+from mati_monitor.monitor.quantiles import QuantileSketch, SketchSnapshot
+from mati_monitor.monitor.settings import ChannelLike, ChannelSpec, MonitorSettings
+
+__all__ = [
+    'Level', 'MonitorSettings', 'ChannelSpec', 'ChannelLike',
+    'Violation', 'WarnInterval', 'GapClosed', 'TimeReset', 'OrderError', 'LevelChange', 'Event',
+    'ChannelStatus', 'LoopStatus', 'LoopMonitor', 'MonitorSnapshot', 'ChannelSnapshot',
+    'QuantileSketch', 'SketchSnapshot',
+]

@@ -54,359 +54,47 @@ A stamp ``reset_threshold_ns`` or more older than the newest one means the clock
 is emitted, and the sequence restarts from that stamp while the statistics continue.
 """
 
-import enum
 import heapq
 from collections import deque
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass
-from typing import Literal, Protocol
 
-import numpy as np
-
-from mati_monitor.errors import ConfigError
+from mati_monitor.monitor.batch import NO_EVENTS, BatchPath
+from mati_monitor.monitor.events import (
+    LEVELS,
+    ChannelSnapshot,
+    ChannelStatus,
+    Event,
+    GapClosed,
+    Level,
+    LevelChange,
+    LoopStatus,
+    MonitorSnapshot,
+    OrderError,
+    TimeReset,
+    Violation,
+    WarnInterval,
+)
 from mati_monitor.monitor.quantiles import QuantileSketch
-from mati_monitor.units import NS_PER_S, format_stamp
-from mati_monitor.units import format_seconds as _secs
-
-__all__ = [
-    'NS_PER_S', 'Level', 'MonitorSettings', 'ChannelSpec', 'ChannelLike',
-    'Violation', 'WarnInterval', 'GapClosed', 'TimeReset', 'OrderError', 'LevelChange', 'Event',
-    'ChannelStatus', 'LoopStatus', 'LoopMonitor', 'format_stamp',
-]
-
-# Latch times before anything happened: far in the past of any stamp.
-_NEVER = -(1 << 62)
-# Returned when a call produced no event: shared and immutable, so nothing is allocated.
-_NO_EVENTS: tuple = ()
-# observe_many: first and largest vectorised block; messages fed one by one after a reset.
-_FIRST_BLOCK = 4096
-_MAX_BLOCK = 1 << 20
-_SCALAR_RUN = 64
-_MAX_SCALAR_RUN = 1 << 16
-
-
-class Level(enum.IntEnum):
-    """Status levels, with the byte values of ``diagnostic_msgs/DiagnosticStatus``."""
-
-    OK = 0
-    WARN = 1
-    ERROR = 2
-    STALE = 3
-
-
-# observe_many: levels by value, without the enum lookup per event.
-_LEVELS = {int(level): level for level in Level}
-
-
-def _is_int(value: object) -> bool:
-    return isinstance(value, int) and not isinstance(value, bool)
-
-
-@dataclass(frozen=True)
-class MonitorSettings:
-    """Parameters of a :class:`LoopMonitor` (integer nanoseconds).
-
-    Attributes
-    ----------
-    mati_ns : int
-        Certified MATI, > 0. An interval strictly greater is a violation.
-    warn_ratio : float
-        In (0, 1]: an interval ``>= round(warn_ratio * mati_ns)`` is a warning.
-    error_hold_ns : int
-        How long ``ERROR`` (and ``WARN``) stay latched after the stamp that caused them, >= 0.
-    reorder_window_ns : int
-        How long an arrival may be held, in receive time, to merge stamps that arrive out of
-        order across channels, >= 0 (0: no buffer, every stamp is used at once).
-    reset_threshold_ns : int or None
-        A stamp this much (or more) older than the newest one is a jump back of the clock.
-        None (default) means ``max(1 s, 10 * mati_ns)``.
-    rr_order : tuple of int or None
-        For round robin: the expected cyclic order of node indices (each once). Every
-        channel's node must appear in it and every entry must have a channel.
-    reorder_capacity : int
-        Most arrivals held in the reorder buffer, >= 1 (bounds its memory).
-
-    Raises
-    ------
-    ConfigError
-        If a value is out of range.
-    """
-
-    mati_ns: int
-    warn_ratio: float = 0.8
-    error_hold_ns: int = NS_PER_S
-    reorder_window_ns: int = 0
-    reset_threshold_ns: int | None = None
-    rr_order: tuple[int, ...] | None = None
-    reorder_capacity: int = 10_000
-
-    def __post_init__(self) -> None:
-        if not _is_int(self.mati_ns) or self.mati_ns <= 0:
-            raise ConfigError(f'monitor mati_ns must be an integer > 0, found {self.mati_ns!r}')
-        ratio = self.warn_ratio
-        if isinstance(ratio, bool) or not isinstance(ratio, (int, float)) \
-                or not 0.0 < ratio <= 1.0:
-            raise ConfigError(f'monitor warn_ratio must be in (0, 1], found {ratio!r}')
-        for field in ('error_hold_ns', 'reorder_window_ns'):
-            value = getattr(self, field)
-            if not _is_int(value) or value < 0:
-                raise ConfigError(f'monitor {field} must be an integer >= 0, found {value!r}')
-        if not _is_int(self.reorder_capacity) or self.reorder_capacity < 1:
-            raise ConfigError('monitor reorder_capacity must be an integer >= 1, found '
-                              f'{self.reorder_capacity!r}')
-        if self.reset_threshold_ns is None:
-            object.__setattr__(self, 'reset_threshold_ns', max(NS_PER_S, 10 * self.mati_ns))
-        elif not _is_int(self.reset_threshold_ns) or self.reset_threshold_ns <= 0:
-            raise ConfigError('monitor reset_threshold_ns must be an integer > 0, found '
-                              f'{self.reset_threshold_ns!r}')
-        if self.rr_order is not None:
-            order = tuple(self.rr_order)
-            if not order or not all(_is_int(node) and node >= 0 for node in order):
-                raise ConfigError('monitor rr_order must be a non-empty sequence of node '
-                                  f'indices >= 0, found {self.rr_order!r}')
-            if len(set(order)) != len(order):
-                raise ConfigError(f'monitor rr_order lists a node twice: {order!r}')
-            object.__setattr__(self, 'rr_order', order)
-
-    @property
-    def warn_ns(self) -> int:
-        """Warning threshold ``round(warn_ratio * mati_ns)`` in ns."""
-        return round(self.warn_ratio * self.mati_ns)
-
-
-@dataclass(frozen=True)
-class ChannelSpec:
-    """One channel (topic) of a loop: its name and the network node that transmits on it."""
-
-    name: str
-    node: int = 0
-
-
-class ChannelLike(Protocol):
-    """Anything with a channel ``name`` and a ``node`` index (e.g. :class:`ChannelSpec`)."""
-
-    @property
-    def name(self) -> str:
-        """Channel (topic) name, unique within the loop."""
-
-    @property
-    def node(self) -> int:
-        """Index of the network node that transmits on this channel."""
-
-
-@dataclass(frozen=True, slots=True)
-class Violation:
-    """The MATI was exceeded: one per gap.
-
-    Attributes
-    ----------
-    kind : {'interval', 'silence'}
-        ``'interval'``: found when the transmission that ended the gap was used;
-        ``'silence'``: found by the clock in :meth:`LoopMonitor.check_deadline` while the gap
-        was still open (its end then yields a :class:`GapClosed`, not a second violation).
-    loop : str
-        Name of the loop.
-    stamp_ns : int
-        The stamp that closed the gap, or for a silence the deadline ``prev_stamp_ns +
-        mati_ns``.
-    prev_stamp_ns : int
-        The last transmission before the gap.
-    interval_ns : int
-        The interval; for a silence, how long it had lasted when found (> ``mati_ns``).
-    mati_ns : int
-        The MATI checked against.
-    channel : str or None
-        Channel of ``stamp_ns`` (None for a silence).
-    prev_channel : str or None
-        Channel of ``prev_stamp_ns``.
-    """
-
-    kind: Literal['interval', 'silence']
-    loop: str
-    stamp_ns: int
-    prev_stamp_ns: int
-    interval_ns: int
-    mati_ns: int
-    channel: str | None
-    prev_channel: str | None
-
-    @property
-    def ratio(self) -> float:
-        """``interval_ns / mati_ns``."""
-        return self.interval_ns / self.mati_ns
-
-    def as_dict(self) -> dict[str, object]:
-        """Return the facts as a flat mapping, with ``interval_s`` and ``mati_s`` added.
-
-        This is the ``event_info`` that :meth:`mati_monitor.bag.recorder.EventRecorder.trigger`
-        stores and what ``--json`` output prints.
-        """
-        return {'kind': self.kind, 'loop': self.loop, 'stamp_ns': self.stamp_ns,
-                'prev_stamp_ns': self.prev_stamp_ns, 'interval_ns': self.interval_ns,
-                'interval_s': self.interval_ns / NS_PER_S, 'mati_ns': self.mati_ns,
-                'mati_s': self.mati_ns / NS_PER_S, 'channel': self.channel,
-                'prev_channel': self.prev_channel}
-
-
-@dataclass(frozen=True, slots=True)
-class WarnInterval:
-    """An interval in the warning band ``[warn_ns, mati_ns]`` (fields as :class:`Violation`)."""
-
-    loop: str
-    stamp_ns: int
-    prev_stamp_ns: int
-    interval_ns: int
-    mati_ns: int
-    warn_ns: int
-    channel: str
-    prev_channel: str
-
-    @property
-    def ratio(self) -> float:
-        """``interval_ns / mati_ns``."""
-        return self.interval_ns / self.mati_ns
-
-
-@dataclass(frozen=True, slots=True)
-class GapClosed:
-    """The transmission that ended a gap already reported as a silence :class:`Violation`.
-
-    ``interval_ns`` is the real length of the gap; it is not counted as another violation.
-    It may be ``<= mati_ns`` when the transmission was delivered after the deadline although
-    its stamp lies before it.
-    """
-
-    loop: str
-    stamp_ns: int
-    prev_stamp_ns: int
-    interval_ns: int
-    mati_ns: int
-    channel: str
-    prev_channel: str | None
-
-    @property
-    def ratio(self) -> float:
-        """``interval_ns / mati_ns``."""
-        return self.interval_ns / self.mati_ns
-
-
-@dataclass(frozen=True, slots=True)
-class TimeReset:
-    """The stamps jumped back by ``jump_ns >= reset_threshold_ns``: the sequence restarts."""
-
-    loop: str
-    stamp_ns: int
-    prev_stamp_ns: int
-    jump_ns: int
-    channel: str
-
-
-@dataclass(frozen=True, slots=True)
-class OrderError:
-    """A round-robin transmission from ``node`` when ``expected_node`` was due."""
-
-    loop: str
-    stamp_ns: int
-    node: int
-    expected_node: int
-    channel: str
-
-
-@dataclass(frozen=True, slots=True)
-class LevelChange:
-    """The level went from ``old`` to ``new`` at ``stamp_ns`` (stamp clock)."""
-
-    loop: str
-    old: Level
-    new: Level
-    stamp_ns: int
-
-
-Event = Violation | WarnInterval | GapClosed | TimeReset | OrderError | LevelChange
-
-
-@dataclass(frozen=True)
-class ChannelStatus:
-    """Statistics of one channel's own stamps (intervals between its successive stamps).
-
-    ``messages`` counts every arrival, including duplicates and zero stamps. Interval fields
-    are None until the channel has two stamps; ``mean`` is exact, ``p99`` within the
-    :class:`~mati_monitor.monitor.quantiles.QuantileSketch` tolerance (1 %).
-    """
-
-    name: str
-    node: int
-    messages: int
-    duplicates: int
-    zero_stamps: int
-    last_interval_ns: int | None
-    max_interval_ns: int | None
-    mean_interval_ns: float | None
-    p99_interval_ns: float | None
-
-
-@dataclass(frozen=True)
-class LoopStatus:
-    """Snapshot of a loop at ``now_ns``, as returned by :meth:`LoopMonitor.status`.
-
-    Interval statistics are over the merged transmissions of all channels, None before the
-    first interval. ``max_interval_ns`` and ``last_interval_ns`` are exact, ``mean`` is the
-    exact mean (float ns), ``p50``/``p99`` are within 1 % relative
-    (:mod:`mati_monitor.monitor.quantiles`). ``violations`` includes a silence in progress at
-    ``now_ns`` that :meth:`LoopMonitor.check_deadline` has not reported yet. ``since_last_ns``
-    is ``now_ns`` minus the newest stamp (negative if the clock lags the stamps).
-    """
-
-    name: str
-    level: Level
-    message: str
-    now_ns: int
-    mati_ns: int
-    warn_ns: int
-    transmissions: int
-    last_interval_ns: int | None
-    max_interval_ns: int | None
-    mean_interval_ns: float | None
-    p50_interval_ns: float | None
-    p99_interval_ns: float | None
-    violations: int
-    warnings: int
-    worst_ratio: float | None
-    since_last_ns: int | None
-    duplicates: int
-    late: int
-    zero_stamps: int
-    resets: int
-    order_errors: int
-    buffered: int
-    channels: tuple[ChannelStatus, ...]
-
-    def as_dict(self) -> dict[str, object]:
-        """Return the status as plain JSON-ready data (``level`` by name, channels as dicts)."""
-        data = asdict(self)
-        data['level'] = self.level.name
-        return data
-
-
-class _Channel:
-    """Mutable per-channel state (internal)."""
-
-    __slots__ = ('name', 'node', 'rr_pos', 'last_stamp', 'last_interval', 'messages',
-                 'duplicates', 'zero_stamps', 'sketch')
-
-    def __init__(self, name: str, node: int, rr_pos: int | None) -> None:
-        self.name = name
-        self.node = node
-        self.rr_pos = rr_pos
-        self.last_stamp = None
-        self.last_interval = None
-        self.messages = 0
-        self.duplicates = 0
-        self.zero_stamps = 0
-        self.sketch = QuantileSketch()
-
-
-class LoopMonitor:
+from mati_monitor.monitor.rules import (
+    NEVER,
+    jumps_back,
+    latch,
+    level_code,
+    out_of_order,
+)
+from mati_monitor.monitor.settings import (
+    ChannelLike,
+    ChannelSpec,
+    ChannelState,
+    MonitorSettings,
+    make_channels,
+)
+from mati_monitor.monitor.text import status_message
+
+__all__ = ['LoopMonitor']
+
+
+class LoopMonitor(BatchPath):
     """Merge the channels of one loop into one transmission sequence and check its intervals.
 
     Memory is bounded (fixed histograms, a reorder buffer of at most ``reorder_capacity``
@@ -456,38 +144,13 @@ class LoopMonitor:
 
     def __init__(self, name: str, channels: Sequence[ChannelLike],
                  settings: MonitorSettings) -> None:
-        if not isinstance(name, str) or not name:
-            raise ConfigError(f'loop name must be a non-empty string, found {name!r}')
-        if not isinstance(settings, MonitorSettings):
-            raise ConfigError(f'loop {name!r}: settings must be MonitorSettings, found '
-                              f'{type(settings).__name__}')
-        channels = list(channels)
-        if not channels:
-            raise ConfigError(f'loop {name!r}: no channels')
-        names = [chan.name for chan in channels]
-        if len(set(names)) != len(names):
-            dup = sorted({n for n in names if names.count(n) > 1})
-            raise ConfigError(f'loop {name!r}: channel listed twice: {", ".join(dup)}')
-        for chan in channels:
-            if not _is_int(chan.node) or chan.node < 0:
-                raise ConfigError(f'loop {name!r}: channel {chan.name!r} node must be an '
-                                  f'integer >= 0, found {chan.node!r}')
+        self._channels = make_channels(name, channels, settings)
         self.name = name
         self.settings = settings
         rr = settings.rr_order
-        if rr is not None:
-            nodes = {chan.node for chan in channels}
-            if nodes != set(rr):
-                raise ConfigError(f'loop {name!r}: rr_order {list(rr)} does not match the '
-                                  f'channel nodes {sorted(nodes)}')
-            position = {node: pos for pos, node in enumerate(rr)}
-            self._rr_next = tuple((pos + 1) % len(rr) for pos in range(len(rr)))
-        else:
-            position = {}
-            self._rr_next = ()
+        # The position due after each position of the cyclic order.
+        self._rr_next = () if rr is None else tuple((pos + 1) % len(rr) for pos in range(len(rr)))
         self._rr = rr
-        self._channels = [_Channel(chan.name, chan.node, position.get(chan.node))
-                          for chan in channels]
         self._mati = settings.mati_ns
         self._warn = settings.warn_ns
         self._hold = settings.error_hold_ns
@@ -511,9 +174,9 @@ class LoopMonitor:
         self._arrivals = deque()
         self._seq = 0
         self._gap_pending = deque()
-        self._error_until = _NEVER
-        self._warn_until = _NEVER
-        self._clock = _NEVER
+        self._error_until = NEVER
+        self._warn_until = NEVER
+        self._clock = NEVER
         self._restart()
 
     def _restart(self) -> None:
@@ -545,6 +208,11 @@ class LoopMonitor:
     def mati_ns(self) -> int:
         """The MATI checked against."""
         return self._mati
+
+    @property
+    def transmissions(self) -> int:
+        """How many transmissions of the merged sequence have been used so far."""
+        return self._transmissions
 
     @property
     def newest_ns(self) -> int | None:
@@ -585,15 +253,15 @@ class LoopMonitor:
         if stamp_ns <= 0:
             chan.zero_stamps += 1
             self._zero_stamps += 1
-            return _NO_EVENTS
+            return NO_EVENTS
         chan_last = chan.last_stamp
         if stamp_ns == chan_last:
             chan.duplicates += 1
             self._duplicates += 1
-            return _NO_EVENTS
+            return NO_EVENTS
         events = None
         newest = self._newest
-        if newest is not None and newest - stamp_ns >= self._reset_threshold:
+        if newest is not None and jumps_back(newest, stamp_ns, self._reset_threshold):
             events = self._reset(stamp_ns, channel_index)
             chan_last = newest = None
         # The channel's own intervals, in its arrival order.
@@ -611,7 +279,7 @@ class LoopMonitor:
             # Equal: the same transmission seen on another channel. Older: too late to merge.
             if stamp_ns < last:
                 self._late += 1
-            return tuple(events) if events else _NO_EVENTS
+            return tuple(events) if events else NO_EVENTS
         if newest is None or stamp_ns > newest:
             self._newest = newest = stamp_ns
             self._newest_ch = channel_index
@@ -631,366 +299,6 @@ class LoopMonitor:
             self._clock = newest
         return self._level_events(events)
 
-    # ------------------------------------------------------------------ batch path
-
-    def observe_many(self, stamps_ns: np.ndarray, channel_idx: np.ndarray, recv_ns: np.ndarray,
-                     *, used: np.ndarray | None = None) -> tuple[Event, ...]:
-        """Feed many messages at once, with the result of :meth:`observe` on each in turn.
-
-        Without a reorder window the work is vectorised (numpy): the per-channel duplicate
-        test and the merged sequence are running maxima (``np.maximum.accumulate``: a stamp
-        is used when it exceeds every earlier valid one), the intervals differences of the
-        used stamps, thresholds, latches and levels masks and running maxima, the quantile
-        sketches a vectorised :meth:`~mati_monitor.monitor.quantiles.QuantileSketch.update`, and
-        Python objects are made only for events. A jump back of the clock (a
-        :class:`TimeReset`) ends a vectorised block; the messages from there on go through
-        :meth:`observe` for a short run before the next block, so densely repeated resets
-        cost no more than the per-message path. The state afterwards -- counts, statistics,
-        quantile sketches, latches, level -- and the events are exactly those of calling
-        :meth:`observe` for each message in order. With a reorder window, messages are fed
-        to :meth:`observe` one by one.
-
-        Parameters
-        ----------
-        stamps_ns : numpy.ndarray of int
-            Transmission stamps, as for :meth:`observe`; taken as int64 (stamps plus
-            ``error_hold_ns`` must stay below 2**63).
-        channel_idx : numpy.ndarray of int
-            Channel index of each message.
-        recv_ns : numpy.ndarray of int
-            Receive times, non-decreasing (only used by the reorder buffer).
-        used : numpy.ndarray of bool, optional
-            Output, same length: set to whether each message became a transmission of the
-            merged sequence (not a zero stamp, duplicate, late or shared stamp). Only
-            without a reorder window, where a stamp is used when it arrives.
-
-        Returns
-        -------
-        tuple of Event
-            The events of all messages, in order.
-
-        Raises
-        ------
-        IndexError
-            If a channel index is out of range (checked first: nothing is fed then).
-        ValueError
-            If the arrays are not 1-D integer arrays of one length, or ``used`` is given
-            with a reorder window.
-        """
-        stamps = np.asarray(stamps_ns)
-        chans = np.asarray(channel_idx)
-        recv = np.asarray(recv_ns)
-        if stamps.ndim != 1 or chans.shape != stamps.shape or recv.shape != stamps.shape:
-            raise ValueError(f'loop {self.name!r}: observe_many needs three 1-D arrays of one '
-                             f'length, found shapes {stamps.shape}, {chans.shape}, '
-                             f'{recv.shape}')
-        for label, values in (('stamps_ns', stamps), ('channel_idx', chans),
-                              ('recv_ns', recv)):
-            if values.size and values.dtype.kind not in 'iu':
-                raise ValueError(f'loop {self.name!r}: {label} must be integers, found '
-                                 f'dtype {values.dtype}')
-        if used is not None:
-            if self._window:
-                raise ValueError(f'loop {self.name!r}: used is not available with a reorder '
-                                 'window (stamps are used when released, not on arrival)')
-            if used.shape != stamps.shape or used.dtype != np.bool_:
-                raise ValueError(f'loop {self.name!r}: used must be a bool array of shape '
-                                 f'{stamps.shape}')
-            used[:] = False
-        count = stamps.size
-        if not count:
-            return _NO_EVENTS
-        low, high = int(chans.min()), int(chans.max())
-        if low < 0:
-            raise IndexError(f'loop {self.name!r}: channel index {low} < 0')
-        if high >= len(self._channels):
-            raise IndexError(f'loop {self.name!r}: channel index {high} out of range '
-                             f'({len(self._channels)} channels)')
-        events: list = []
-        if self._window:
-            self._observe_each(stamps, chans, recv, events, None)
-            return tuple(events) if events else _NO_EVENTS
-        stamps = stamps.astype(np.int64, copy=False)
-        chans = chans.astype(np.intp, copy=False)
-        start, block, run = 0, _FIRST_BLOCK, _SCALAR_RUN
-        while start < count:
-            stop = min(count, start + block)
-            done = self._observe_block(stamps[start:stop], chans[start:stop], events,
-                                       None if used is None else used[start:stop])
-            start += done
-            if start == stop:
-                block = min(2 * block, _MAX_BLOCK)
-                run = _SCALAR_RUN
-                continue
-            # A time reset at `start`: observe() handles it and a short run after it; when
-            # resets come densely, that run grows so that blocks are not wasted on them.
-            run = min(2 * run, _MAX_SCALAR_RUN) if done < _FIRST_BLOCK else _SCALAR_RUN
-            stop = min(count, start + run)
-            self._observe_each(stamps[start:stop], chans[start:stop], recv[start:stop], events,
-                               None if used is None else used[start:stop])
-            start = stop
-            block = _FIRST_BLOCK
-        return tuple(events) if events else _NO_EVENTS
-
-    def _observe_each(self, stamps: np.ndarray, chans: np.ndarray, recv: np.ndarray,
-                      events: list, used: np.ndarray | None) -> None:
-        """Feed messages one by one to :meth:`observe` (marking ``used`` by the count)."""
-        observe = self.observe
-        for number, (stamp, chan, when) in enumerate(
-                zip(stamps.tolist(), chans.tolist(), recv.tolist(), strict=True)):
-            before = self._transmissions
-            out = observe(stamp, chan, when)
-            if out:
-                events.extend(out)
-            if used is not None and self._transmissions != before:
-                used[number] = True
-
-    def _observe_block(self, stamps: np.ndarray, chans: np.ndarray, events: list,
-                       used: np.ndarray | None) -> int:
-        """Vectorised :meth:`observe` of a block (no reorder window) up to its first reset.
-
-        Returns how many messages were consumed: all, or those before the first message
-        that jumps back by the reset threshold (that message is not consumed). "No earlier
-        stamp" is 0 in the arrays below: every stamp that counts is > 0.
-        """
-        count = stamps.size
-        channels = self._channels
-        size = len(channels)
-        nonzero = stamps > 0
-        all_nonzero = bool(nonzero.all())
-        # Per channel, the running maximum of the earlier non-zero stamps: what
-        # chan.last_stamp holds when each message arrives (it only ever grows).
-        picked = None if all_nonzero else np.flatnonzero(nonzero)
-        picked_chans = chans if picked is None else chans[picked]
-        if size == 1:
-            order = None
-            bounds = (0, picked_chans.size)
-        else:
-            # int16 keys: numpy's stable sort is then a radix sort.
-            key = picked_chans.astype(np.int16) if size < 1 << 15 else picked_chans
-            order = np.argsort(key, kind='stable')
-            bounds = np.concatenate(([0], np.cumsum(np.bincount(picked_chans,
-                                                                minlength=size)))).tolist()
-        grouped = order if picked is None else (picked if order is None else picked[order])
-        chan_prior = np.zeros(count, dtype=np.int64)
-        groups = []
-        for number, chan in enumerate(channels):
-            first, last = bounds[number], bounds[number + 1]
-            if first == last:
-                continue
-            where = slice(None) if grouped is None else grouped[first:last]
-            values = stamps[where]
-            running = np.maximum.accumulate(values)
-            prior = np.empty_like(values)
-            prior[0] = 0 if chan.last_stamp is None else chan.last_stamp
-            if chan.last_stamp is None:
-                prior[1:] = running[:-1]
-            else:
-                np.maximum(running[:-1], chan.last_stamp, out=prior[1:])
-            chan_prior[where] = prior
-            groups.append((chan, where, values, prior, running))
-        duplicate = stamps == chan_prior  # 0 (no earlier stamp) equals no stamp > 0 ...
-        if not all_nonzero:
-            duplicate &= nonzero  # ... but a zero stamp
-        any_duplicate = bool(duplicate.any())
-        clean = all_nonzero and not any_duplicate  # every message is valid
-        if clean:
-            valid = nonzero
-            merged = stamps
-        else:
-            valid = nonzero & ~duplicate
-            merged = np.where(valid, stamps, 0)
-        # The running maximum of the earlier valid stamps is the last transmission (and the
-        # newest stamp: without a window they coincide).
-        last = self._last
-        running = np.maximum.accumulate(merged)
-        prior = np.empty(count, dtype=np.int64)
-        prior[0] = 0 if last is None else last
-        if last is None:
-            prior[1:] = running[:-1]
-        else:
-            np.maximum(running[:-1], last, out=prior[1:])
-        # prior - stamp >= threshold > 0 needs prior > stamp > 0: no sentinel case passes.
-        reset = (prior - stamps >= self._reset_threshold) & valid
-        cut = int(np.argmax(reset)) if reset.any() else count
-        if not cut:
-            return 0
-        if cut < count:
-            stamps, chans, nonzero = stamps[:cut], chans[:cut], nonzero[:cut]
-            duplicate, valid, prior = duplicate[:cut], valid[:cut], prior[:cut]
-
-        # Counts and the channels' own statistics.
-        arrivals = np.bincount(chans, minlength=size) if size > 1 else (cut,)
-        zeros = (0,) * size if all_nonzero else np.bincount(chans[~nonzero], minlength=size)
-        dups = np.bincount(chans[duplicate], minlength=size) if any_duplicate else (0,) * size
-        for number, chan in enumerate(channels):
-            chan.messages += int(arrivals[number])
-            chan.zero_stamps += int(zeros[number])
-            chan.duplicates += int(dups[number])
-        self._zero_stamps += int(sum(zeros))
-        self._duplicates += int(sum(dups))
-        for chan, where, values, chan_before, chan_running in groups:
-            if cut < count:
-                taken = cut if grouped is None else int(np.searchsorted(where, cut))
-                if not taken:
-                    continue
-                values, chan_before = values[:taken], chan_before[:taken]
-            else:
-                taken = values.size
-            step = (chan_before > 0) & (values > chan_before)
-            top = int(chan_running[taken - 1])
-            chan.last_stamp = top if chan.last_stamp is None else max(chan.last_stamp, top)
-            if step.all():
-                intervals = values - chan_before
-            elif step.any():
-                intervals = values[step] - chan_before[step]
-            else:
-                continue
-            chan.last_interval = int(intervals[-1])
-            chan.sketch.update(intervals)
-        fresh = stamps > prior
-        late = stamps < prior
-        if not clean:
-            fresh &= valid
-            late &= valid
-        self._late += int(np.count_nonzero(late))
-        if used is not None:
-            used[:cut] = fresh
-        if fresh.all():
-            self._release_many(stamps, chans, events)
-        elif fresh.any():
-            taken_at = np.flatnonzero(fresh)
-            self._release_many(stamps[taken_at], chans[taken_at], events)
-        return cut
-
-    def _release_many(self, sent: np.ndarray, senders: np.ndarray, events: list) -> None:
-        """Vectorised :meth:`_release` and level update of increasing transmissions."""
-        total = sent.size
-        channels = self._channels
-        last, last_ch = self._last, self._last_ch
-        before = np.empty(total, dtype=np.int64)
-        before[0] = sent[0] if last is None else last  # no interval yet: a 0 that counts not
-        before[1:] = sent[:-1]
-        intervals = sent - before
-        first = 0 if last is not None else 1  # index of the first real interval
-
-        order_error = expected = None
-        if self._rr is not None:
-            positions = np.array([chan.rr_pos for chan in channels], dtype=np.intp)[senders]
-            before_pos = np.empty(total, dtype=np.intp)
-            before_pos[0] = -1 if self._rr_pos is None else self._rr_pos
-            before_pos[1:] = positions[:-1]
-            expected = np.array(self._rr_next, dtype=np.intp)[np.maximum(before_pos, 0)]
-            order_error = (positions != expected) & (before_pos >= 0)
-            self._rr_pos = int(positions[-1])
-
-        # Gaps already reported as silences: the transmission after each pending stamp.
-        closing = None
-        pending = self._gap_pending
-        floor = first
-        while pending:
-            at = int(np.searchsorted(before, pending[0]))
-            if at < floor or at >= total or before[at] != pending[0]:
-                break
-            if closing is None:
-                closing = np.zeros(total, dtype=bool)
-            closing[at] = True
-            pending.popleft()
-            floor = at + 1
-        violation = intervals > self._mati
-        warning = intervals >= self._warn
-        if first:
-            violation[0] = warning[0] = False
-        if closing is not None:
-            violation &= ~closing
-            warning &= ~closing
-        warning &= ~violation
-        erroring = violation if closing is None else violation | closing
-        any_error, any_warning = bool(erroring.any()), bool(warning.any())
-
-        # Latches and the level after each transmission (_level_at with newest = the
-        # transmission, the clock never behind it).
-        hold = self._hold
-        error_until = self._error_until
-        if any_error:
-            error_until = np.maximum(np.maximum.accumulate(
-                np.where(erroring, sent + hold, _NEVER)), error_until)
-        warn_until = self._warn_until
-        latch_warn = warning if order_error is None else warning | order_error
-        any_latch = any_warning or (order_error is not None and bool(order_error.any()))
-        if any_latch:
-            warn_until = np.maximum(np.maximum.accumulate(
-                np.where(latch_warn, sent + hold, _NEVER)), warn_until)
-        if self._clock <= sent[0]:
-            clock = sent  # the usual case: no silence check ran ahead of the stamps
-            is_error = clock < error_until
-            is_warn = clock < warn_until
-            if self._warn == 0:
-                is_warn = np.ones(total, dtype=bool)
-        else:
-            clock = np.maximum(sent, self._clock)
-            silent = clock - sent
-            is_error = (silent > self._mati) | (clock < error_until)
-            is_warn = (silent >= self._warn) | (clock < warn_until)
-        level = np.where(is_error, int(Level.ERROR),
-                         np.where(is_warn, int(Level.WARN), int(Level.OK)))
-        change = np.empty(total, dtype=bool)
-        change[0] = level[0] != int(self._level)
-        np.not_equal(level[1:], level[:-1], out=change[1:])
-
-        flagged = change
-        if any_error or any_warning:
-            flagged = flagged | erroring | warning
-        if order_error is not None:
-            flagged = flagged | order_error
-        name, mati, warn = self.name, self._mati, self._warn
-        for at in np.flatnonzero(flagged).tolist():
-            stamp = int(sent[at])
-            chan = channels[int(senders[at])]
-            if order_error is not None and order_error[at]:
-                event = OrderError(name, stamp, chan.node, self._rr[int(expected[at])],
-                                   chan.name)
-                self._last_warn = event
-                events.append(event)
-            if erroring[at] or warning[at]:
-                prev_stamp, interval = int(before[at]), int(intervals[at])
-                prev_name = channels[int(senders[at - 1]) if at else last_ch].name
-                if closing is not None and closing[at]:
-                    event = GapClosed(name, stamp, prev_stamp, interval, mati, chan.name,
-                                      prev_name)
-                    self._last_error = event
-                elif violation[at]:
-                    event = Violation('interval', name, stamp, prev_stamp, interval, mati,
-                                      chan.name, prev_name)
-                    self._last_error = event
-                else:
-                    event = WarnInterval(name, stamp, prev_stamp, interval, mati, warn,
-                                         chan.name, prev_name)
-                    self._last_warn = event
-                events.append(event)
-            if change[at]:
-                events.append(LevelChange(name, _LEVELS[int(level[at - 1]) if at
-                                                        else int(self._level)],
-                                          _LEVELS[int(level[at])], int(clock[at])))
-
-        self._transmissions += total
-        self._last = self._newest = int(sent[-1])
-        self._last_ch = self._newest_ch = int(senders[-1])
-        if total > first:
-            self._last_interval = int(intervals[-1])
-            self._intervals.update(intervals[first:] if first else intervals)
-        if any_error:
-            self._violations += int(np.count_nonzero(violation))
-            self._error_until = int(error_until[-1])
-        if any_warning:
-            self._warnings += int(np.count_nonzero(warning))
-        if any_latch:
-            self._warn_until = int(warn_until[-1])
-        if order_error is not None:
-            self._order_errors += int(np.count_nonzero(order_error))
-        self._clock = int(clock[-1])
-        self._level = _LEVELS[int(level[-1])]
-
     def _level_events(self, events: list | None) -> tuple[Event, ...]:
         """Append a LevelChange if the level at the monitor's clock moved; return the tuple."""
         level = self._level_at(self._clock)
@@ -1000,25 +308,18 @@ class LoopMonitor:
             if events is None:
                 return (change,)
             events.append(change)
-        return tuple(events) if events else _NO_EVENTS
+        return tuple(events) if events else NO_EVENTS
 
     def _level_at(self, now_ns: int) -> Level:
         newest = self._newest
         if newest is None:
-            return Level.STALE if self._transmissions == 0 else self._latched_level(now_ns)
-        gap = now_ns - newest
-        if gap > self._mati or now_ns < self._error_until:
-            return Level.ERROR
-        if gap >= self._warn or now_ns < self._warn_until:
-            return Level.WARN
-        return Level.OK
-
-    def _latched_level(self, now_ns: int) -> Level:
-        if now_ns < self._error_until:
-            return Level.ERROR
-        if now_ns < self._warn_until:
-            return Level.WARN
-        return Level.OK
+            if self._transmissions == 0:
+                return Level.STALE
+            gap = NEVER  # after a time reset, before the next stamp: only the latches count
+        else:
+            gap = now_ns - newest
+        return LEVELS[level_code(gap, now_ns, self._error_until, self._warn_until, self._mati,
+                                 self._warn)]
 
     def _release(self, stamp_ns: int, channel_index: int, events: list | None) -> list | None:
         """Use one transmission of the merged sequence (stamps arrive here increasing)."""
@@ -1029,63 +330,63 @@ class LoopMonitor:
         self._last_ch = channel_index
         chan = self._channels[channel_index]
         if self._rr is not None:
-            events = self._check_order(stamp_ns, chan, events)
+            prev = self._rr_pos
+            self._rr_pos = chan.rr_pos
+            if prev is not None:
+                broken, expected = out_of_order(chan.rr_pos, prev, self._rr_next)
+                if broken:
+                    events = _append(events, self._order_event(stamp_ns, chan, expected))
         if last is None:
             return events
         interval = stamp_ns - last
         self._last_interval = interval
         self._intervals.add(interval)
         pending = self._gap_pending
-        if pending and pending[0] == last:
-            # The end of a gap already reported as a silence: record it, do not count again.
+        closes_gap = bool(pending) and pending[0] == last
+        if closes_gap:
             pending.popleft()
-            event = GapClosed(self.name, stamp_ns, last, interval, self._mati, chan.name,
-                              self._channels[prev_index].name)
-            self._last_error = event
-            if stamp_ns + self._hold > self._error_until:
-                self._error_until = stamp_ns + self._hold
-        elif interval > self._mati:
-            self._violations += 1
-            event = Violation('interval', self.name, stamp_ns, last, interval, self._mati,
-                              chan.name, self._channels[prev_index].name)
-            self._last_error = event
-            if stamp_ns + self._hold > self._error_until:
-                self._error_until = stamp_ns + self._hold
-        elif interval >= self._warn:
-            self._warnings += 1
-            event = WarnInterval(self.name, stamp_ns, last, interval, self._mati, self._warn,
-                                 chan.name, self._channels[prev_index].name)
-            self._last_warn = event
-            if stamp_ns + self._hold > self._warn_until:
-                self._warn_until = stamp_ns + self._hold
-        else:
-            return events
-        if events is None:
-            return [event]
-        events.append(event)
-        return events
+        event = self._interval_event(stamp_ns, last, interval, chan.name,
+                                     self._channels[prev_index].name, closes_gap)
+        return events if event is None else _append(events, event)
 
-    def _check_order(self, stamp_ns: int, chan: _Channel, events: list | None) -> list | None:
-        """Round robin: the node of this transmission must follow the previous one's."""
-        pos = chan.rr_pos
-        prev = self._rr_pos
-        self._rr_pos = pos
-        if prev is None:
-            return events
-        expected = self._rr_next[prev]
-        if pos == expected:
-            return events
+    # ------------------------------------------------------------------ events (both paths)
+
+    def _interval_event(self, stamp_ns: int, prev_stamp_ns: int, interval_ns: int,
+                        channel: str, prev_channel: str,
+                        closes_gap: bool) -> Violation | WarnInterval | GapClosed | None:
+        """Classify one interval; count and latch its event (None for a quiet interval).
+
+        Called by :meth:`_release` for every interval and by the vectorised path for each
+        candidate it found.
+        """
+        if closes_gap:
+            # The end of a gap already reported as a silence: record it, do not count again.
+            event = GapClosed(self.name, stamp_ns, prev_stamp_ns, interval_ns, self._mati,
+                              channel, prev_channel)
+        elif interval_ns > self._mati:
+            self._violations += 1
+            event = Violation('interval', self.name, stamp_ns, prev_stamp_ns, interval_ns,
+                              self._mati, channel, prev_channel)
+        elif interval_ns >= self._warn:
+            self._warnings += 1
+            event = WarnInterval(self.name, stamp_ns, prev_stamp_ns, interval_ns, self._mati,
+                                 self._warn, channel, prev_channel)
+            self._last_warn = event
+            self._warn_until = latch(self._warn_until, stamp_ns, self._hold)
+            return event
+        else:
+            return None
+        self._last_error = event
+        self._error_until = latch(self._error_until, stamp_ns, self._hold)
+        return event
+
+    def _order_event(self, stamp_ns: int, chan: ChannelState, expected_pos: int) -> OrderError:
+        """A round-robin transmission out of order: count it and latch WARN."""
         self._order_errors += 1
-        event = OrderError(self.name, stamp_ns, chan.node, self._rr[expected], chan.name)
-        # The RR certificate assumes the order: a broken one is a WARN, latched like a near
-        # miss (it is no proof that the MATI was exceeded, only that it may not apply).
+        event = OrderError(self.name, stamp_ns, chan.node, self._rr[expected_pos], chan.name)
         self._last_warn = event
-        if stamp_ns + self._hold > self._warn_until:
-            self._warn_until = stamp_ns + self._hold
-        if events is None:
-            return [event]
-        events.append(event)
-        return events
+        self._warn_until = latch(self._warn_until, stamp_ns, self._hold)
+        return event
 
     # ------------------------------------------------------------------ reorder buffer
 
@@ -1131,8 +432,8 @@ class LoopMonitor:
         clock = max(self._clock, old_newest)
         shift = stamp_ns - clock
         # Expired latches are dropped: moved by the jump they would come alive again.
-        self._error_until = self._error_until + shift if self._error_until > clock else _NEVER
-        self._warn_until = self._warn_until + shift if self._warn_until > clock else _NEVER
+        self._error_until = self._error_until + shift if self._error_until > clock else NEVER
+        self._warn_until = self._warn_until + shift if self._warn_until > clock else NEVER
         if clock - old_newest > self._mati:
             # A silence was in progress when the clock jumped: hold ERROR from here.
             self._error_until = max(self._error_until, stamp_ns + self._hold)
@@ -1246,8 +547,14 @@ class LoopMonitor:
                           chan.zero_stamps, chan.last_interval, chan.sketch.max,
                           chan.sketch.mean, chan.sketch.quantile(0.99))
             for chan in self._channels)
+        message = status_message(
+            level, now_ns, mati_ns=self._mati, warn_ns=self._warn,
+            warn_ratio=self.settings.warn_ratio, newest_ns=newest, max_interval_ns=sketch.max,
+            violations=self._violations, zero_stamps=self._zero_stamps,
+            order_errors=self._order_errors, last_error=self._last_error,
+            last_warn=self._last_warn)
         return LoopStatus(
-            name=self.name, level=level, message=self._message(level, now_ns),
+            name=self.name, level=level, message=message,
             now_ns=now_ns, mati_ns=self._mati, warn_ns=self._warn,
             transmissions=self._transmissions, last_interval_ns=self._last_interval,
             max_interval_ns=sketch.max, mean_interval_ns=sketch.mean,
@@ -1259,49 +566,39 @@ class LoopMonitor:
             resets=self._resets, order_errors=self._order_errors, buffered=len(self._heap),
             channels=channels)
 
-    def _message(self, level: Level, now_ns: int) -> str:
-        mati = f'MATI {_secs(self._mati)} s'
-        newest = self._newest
-        gap = None if newest is None else now_ns - newest
-        if level is Level.STALE:
-            text = 'STALE: no transmission yet'
-            if self._zero_stamps:
-                text += f'; {self._zero_stamps} message(s) with a zero stamp'
-            return text
-        if level is Level.ERROR:
-            if gap is not None and gap > self._mati:
-                text = (f'ERROR: silence {_secs(gap)} s > {mati} since {format_stamp(newest)}')
-            else:
-                text = self._describe(self._last_error, mati)
-            return f'{text}; {self._violations} violation(s) in total'
-        if level is Level.WARN:
-            if gap is not None and gap >= self._warn:
-                return (f'WARN: silent for {_secs(gap)} s >= {self.settings.warn_ratio:g} '
-                        f'x {mati} since {format_stamp(newest)}')
-            event = self._last_warn
-            if isinstance(event, OrderError):
-                return (f'WARN: round-robin order broken at {format_stamp(event.stamp_ns)}: '
-                        f'node {event.node} sent on {event.channel}, node '
-                        f'{event.expected_node} was due (the RR certificate assumes the '
-                        f'order); {self._order_errors} order error(s) in total')
-            return (f'WARN: interval {_secs(event.interval_ns)} s >= '
-                    f'{self.settings.warn_ratio:g} x {mati} at {format_stamp(event.stamp_ns)}')
-        if self._intervals.max is None:
-            text = f'OK: no interval yet, {mati}'
-        else:
-            text = f'OK: max interval {_secs(self._intervals.max)} s of {mati}'
-        if self._violations:
-            text += f'; {self._violations} violation(s) earlier'
-        return text
+    def snapshot(self) -> MonitorSnapshot:
+        """Return the complete state of the monitor (counts, statistics, latches, level).
 
-    @staticmethod
-    def _describe(event: Violation | GapClosed | None, mati: str) -> str:
-        if isinstance(event, GapClosed):
-            return (f'ERROR: silence > {mati} after {format_stamp(event.prev_stamp_ns)}, ended at '
-                    f'{format_stamp(event.stamp_ns)} after {_secs(event.interval_ns)} s')
-        if isinstance(event, Violation) and event.kind == 'interval':
-            return (f'ERROR: interval {_secs(event.interval_ns)} s > {mati} at '
-                    f'{format_stamp(event.stamp_ns)}')
-        if isinstance(event, Violation):
-            return f'ERROR: silence > {mati} after {format_stamp(event.prev_stamp_ns)}'
-        return f'ERROR: {mati} exceeded'
+        Unlike :meth:`status` it includes the inner state (latches, the reorder buffer,
+        the histograms); two monitors with equal snapshots behave alike from then on.
+        """
+        def when(ns: int) -> int | None:
+            return None if ns == NEVER else ns
+
+        return MonitorSnapshot(
+            level=self._level, clock_ns=when(self._clock),
+            transmissions=self._transmissions, violations=self._violations,
+            warnings=self._warnings, duplicates=self._duplicates, late=self._late,
+            zero_stamps=self._zero_stamps, resets=self._resets,
+            order_errors=self._order_errors, last_ns=self._last, last_channel=self._last_ch,
+            newest_ns=self._newest, newest_channel=self._newest_ch,
+            last_interval_ns=self._last_interval, error_until_ns=when(self._error_until),
+            warn_until_ns=when(self._warn_until), last_error=self._last_error,
+            last_warn=self._last_warn, silence_reported_for_ns=self._silence_for,
+            gaps_pending=tuple(self._gap_pending), rr_position=self._rr_pos,
+            buffered=tuple(sorted(self._heap)), arrivals=tuple(self._arrivals),
+            watermark_ns=self._watermark, arrival_count=self._seq,
+            intervals=self._intervals.snapshot(),
+            channels=tuple(
+                ChannelSnapshot(chan.name, chan.node, chan.rr_pos, chan.last_stamp,
+                                chan.last_interval, chan.messages, chan.duplicates,
+                                chan.zero_stamps, chan.sketch.snapshot())
+                for chan in self._channels))
+
+
+def _append(events: list | None, event: Event) -> list:
+    """``events`` with ``event`` appended (a new list for None: most calls have none)."""
+    if events is None:
+        return [event]
+    events.append(event)
+    return events

@@ -31,10 +31,11 @@ With the defaults (``lo = 1`` ns, ``hi = 1e13`` ns = 10 000 s, 1 %) the histogra
 import math
 from array import array
 from collections.abc import Iterable
+from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ['QuantileSketch', 'DEFAULT_REL_ERROR', 'DEFAULT_LO', 'DEFAULT_HI']
+__all__ = ['QuantileSketch', 'SketchSnapshot', 'DEFAULT_REL_ERROR', 'DEFAULT_LO', 'DEFAULT_HI']
 
 #: Default relative error bound of the quantile estimates.
 DEFAULT_REL_ERROR = 0.01
@@ -45,6 +46,18 @@ DEFAULT_HI = 1e13
 
 # Part of rel_error the bins use; the rest absorbs rounding of log() at the bin edges.
 _MARGIN = 0.999
+
+
+@dataclass(frozen=True)
+class SketchSnapshot:
+    """The complete state of a :class:`QuantileSketch`: two with equal snapshots agree on
+    every query and stay equal under the same additions."""
+
+    counts: tuple[int, ...]
+    count: int
+    total: int | float
+    min: int | float | None
+    max: int | float | None
 
 
 class QuantileSketch:
@@ -92,10 +105,7 @@ class QuantileSketch:
         # Bin 0: underflow, 1..n: log bins (one spare for rounding at hi), n + 1: overflow.
         bins = int(math.log(self.hi / self.lo) * self._inv_log_gamma) + 2
         self._counts = array('q', bytes(8 * (bins + 2)))
-        self.count = 0
-        self.total = 0
-        self.min = None
-        self.max = None
+        self.clear()
 
     @property
     def bins(self) -> int:
@@ -108,6 +118,10 @@ class QuantileSketch:
         if not self.count:
             return None
         return self.total / self.count
+
+    def snapshot(self) -> SketchSnapshot:
+        """Return the histogram cells and the exact summaries, as plain values."""
+        return SketchSnapshot(tuple(self._counts), self.count, self.total, self.min, self.max)
 
     def clear(self) -> None:
         """Forget all values."""
