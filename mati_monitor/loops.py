@@ -26,7 +26,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 from mati_monitor.errors import ConfigError
-from mati_monitor.monitor.core import ChannelSpec, LoopMonitor, MonitorSettings
+from mati_monitor.monitor import ChannelSpec, LoopMonitor, MonitorSettings
 from mati_monitor.units import NS_PER_S
 from mati_monitor.yamlfile import read_yaml
 
@@ -340,10 +340,6 @@ def resolve_topics(loop_cfg: LoopConfig, resolve: Callable[[str], str]) -> LoopC
                               f'{given.topic!r} are both the topic {chan.topic}')
         seen[chan.topic] = given.topic
     return replace(loop_cfg, channels=channels)
-
-
-def _one_line(text: str | None) -> str:
-    return ' '.join(str(text).split())
 
 
 def monitor_for(loop_cfg: LoopConfig, mati_ns: int, protocol_name: str | None = None,

@@ -32,6 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
+from mati_monitor.bag import VIOLATION_METADATA, open_bag
 from mati_monitor.errors import BagError, ConfigError, MatiError
 from mati_monitor.loops import STAMP_SOURCES, LoopConfig, monitor_for
 from mati_monitor.monitor import LoopStatus, Violation
@@ -190,8 +191,6 @@ def _stamp_source(loop: LoopConfig, override: str | None) -> str:
 
 
 def _open_bags(paths: Sequence[Path]) -> list:
-    from mati_monitor.bag import open_bag
-
     bags = []
     try:
         for path in paths:
@@ -328,8 +327,6 @@ def _count(bag, topics: Sequence[str]) -> int:
 
 
 def _recorded_violations(bags: Sequence, paths: Sequence[Path]) -> dict[str, int]:
-    from mati_monitor.bag import VIOLATION_METADATA
-
     counts: dict[str, int] = {}
     for bag, path in zip(bags, paths, strict=True):
         for _, record in _guarded(path, lambda b=bag: b.metadata(VIOLATION_METADATA)):

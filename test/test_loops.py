@@ -16,7 +16,7 @@ from mati_monitor.loops import (
     resolve_topics,
     root_topic_name,
 )
-from mati_monitor.monitor.core import Level, OrderError
+from mati_monitor.monitor import Level, OrderError
 from mati_monitor.units import NS_PER_S
 
 REPO = Path(__file__).resolve().parent.parent

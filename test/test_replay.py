@@ -6,6 +6,7 @@ with planned stamps, so that every interval, and with it every verdict, is known
 """
 
 import json
+import os
 import subprocess
 import sys
 import time
@@ -305,6 +306,19 @@ def test_headerless_type_needs_the_receive_stamp(tmp_path, capsys):
     assert err.count('\n') == 1 and 'does not start with a std_msgs/Header' in err
     code, doc, _ = _json(capsys, bag, '--config', config, '--stamp', 'receive')
     assert code == 1 and doc['loops'][0]['violations'][0]['interval_ns'] == 230 * MS
+
+
+def test_plots_leave_the_callers_matplotlib_backend_alone(tmp_path):
+    # A library must not call matplotlib.use: the caller's backend (here svg) stays selected.
+    code = ('import matplotlib; matplotlib.use("svg"); from pathlib import Path; '
+            'from mati_monitor.cli.plots import check_plot_path, plot_replay; '
+            f'target = Path({str(tmp_path / "empty.png")!r}); check_plot_path(target); '
+            'plot_replay([], target); '
+            'print(matplotlib.get_backend(), target.read_bytes()[:4] == b"\\x89PNG")')
+    env = {key: value for key, value in os.environ.items() if key != 'MPLBACKEND'}
+    out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
+                         check=True, timeout=120, env=env)
+    assert out.stdout.split() == ['svg', 'True']
 
 
 def test_plot_is_written_under_a_temporary_name(tmp_path, capsys):

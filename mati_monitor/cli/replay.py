@@ -15,6 +15,8 @@ import json
 import sys
 from pathlib import Path
 
+from mati_monitor.cli.plots import check_plot_path, plot_replay
+from mati_monitor.cli.progress import Progress
 from mati_monitor.errors import EXIT_OK, EXIT_VIOLATIONS
 from mati_monitor.loops import STAMP_SOURCES, load_loops, resolve_topics, root_topic_name
 from mati_monitor.plan import plan_loop
@@ -46,12 +48,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run ``mati replay``; return 0 (no violation), 1 (violations) or raise MatiError."""
-    # matplotlib loads only for --plot.
-    from mati_monitor.cli.progress import Progress
-
     if args.plot is not None:
-        from mati_monitor.cli.plots import check_plot_path
-
         check_plot_path(args.plot)  # before the work, not after it
     # A bag names its topics fully; a relative name of the config is taken as the node would
     # take it in the root namespace.
@@ -76,8 +73,6 @@ def run(args: argparse.Namespace) -> int:
     for line in check_coverage(results):
         print(f'mati replay: warning: {line}', file=sys.stderr)
     if args.plot is not None:
-        from mati_monitor.cli.plots import plot_replay
-
         plot_replay(results, args.plot)
     if args.json:
         json.dump(json_safe(report_json(results, args.bags)), sys.stdout, indent=1)

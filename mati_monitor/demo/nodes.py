@@ -35,6 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
+from mati_monitor.certify.model import load_model
 from mati_monitor.demo.schedule import (
     ScheduleSettings,
     TransmissionSchedule,
@@ -164,8 +165,6 @@ def run_plant(args: argparse.Namespace) -> int:
     from geometry_msgs.msg import PointStamped, Vector3Stamped
     from rclpy.qos import QoSProfile, ReliabilityPolicy
 
-    from mati_monitor.certify.model import load_model
-
     Ap, Bp, Cp, _, nodes = static_feedback(load_model(args.model))
     stop = _Stop()
     context, node, executor = _ros_start('plant')
@@ -260,8 +259,6 @@ def run_controller(args: argparse.Namespace) -> int:
     from geometry_msgs.msg import PointStamped, Vector3Stamped
     from rclpy.qos import QoSProfile, ReliabilityPolicy
 
-    from mati_monitor.certify.model import load_model
-
     _, _, _, Dc, nodes = static_feedback(load_model(args.model))
     if len(args.topics) != len(nodes):
         raise MatiError(f'--topics needs {len(nodes)} topics (one per network node)')
@@ -320,8 +317,6 @@ def run_network(args: argparse.Namespace) -> int:
     """Schedule transmissions by the protocol at seeded instants and log each of them."""
     from geometry_msgs.msg import PointStamped
     from rclpy.qos import QoSProfile, ReliabilityPolicy
-
-    from mati_monitor.certify.model import load_model
 
     _, _, _, _, nodes = static_feedback(load_model(args.model))
     if len(args.topics) != len(nodes):
