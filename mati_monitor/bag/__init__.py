@@ -6,7 +6,7 @@ Modules: :mod:`~mati_monitor.bag.cdr` (stamps from raw bytes, the one ``has_head
 :mod:`~mati_monitor.bag.qos` (``offered_qos_profiles`` metadata),
 :mod:`~mati_monitor.bag.records` (MCAP record layouts and the record walk),
 :mod:`~mati_monitor.bag.mapped` (one memory-mapped file), :mod:`~mati_monitor.bag.reader`,
-:mod:`~mati_monitor.bag.writer`, :mod:`~mati_monitor.bag.recover`,
+:mod:`~mati_monitor.bag.writer`, :mod:`~mati_monitor.bag.salvage`,
 :mod:`~mati_monitor.bag.evidence` (evidence file names, violation records, disk budget) and
 :mod:`~mati_monitor.bag.recorder` (the evidence recorder of one loop).
 """
@@ -41,7 +41,7 @@ from mati_monitor.bag.records import (
     SCHEMA_ENCODING,
     Opcode,
 )
-from mati_monitor.bag.recover import RecoverResult, recover
+from mati_monitor.bag.salvage import RecoverResult, recover
 from mati_monitor.bag.writer import BagWriter, SplitWriter
 
 __all__ = [

@@ -430,6 +430,6 @@ def open_bag(path: str | os.PathLike, *, validate_crc: bool = True) -> Bag:
     ------
     BagError
         If the path is missing, not MCAP, truncated (use
-        :func:`~mati_monitor.bag.recover.recover`) or corrupt.
+        :func:`~mati_monitor.bag.salvage.recover`) or corrupt.
     """
     return Bag(path, validate_crc=validate_crc)

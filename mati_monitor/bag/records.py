@@ -3,7 +3,7 @@
 Opcodes are mcap's own :class:`mcap.opcode.Opcode` (an ``IntEnum``, so a raw opcode byte
 compares equal to its member). The walk (:func:`walk`) steps over the records of a byte
 region and verifies runs of equally sized Message records with numpy at once; the reader
-(:mod:`mati_monitor.bag.reader`) and the recovery (:mod:`mati_monitor.bag.recover`) share it.
+(:mod:`mati_monitor.bag.reader`) and the recovery (:mod:`mati_monitor.bag.salvage`) share it.
 Byte layouts follow the MCAP specification (https://mcap.dev/spec).
 """
 

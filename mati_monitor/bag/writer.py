@@ -7,7 +7,7 @@ with message encoding ``cdr`` and the ``offered_qos_profiles`` metadata rosbag2 
 time is the receive time, publish time the source time, as in rosbag2. A file is written under
 ``<name>.part`` and renamed when finished, in small chunks flushed every ``flush_interval_s``,
 so a writer killed by SIGKILL leaves a ``.part`` file that
-:func:`mati_monitor.bag.recover.recover` (``mati recover FILE``) turns into a valid MCAP, losing
+:func:`mati_monitor.bag.salvage.recover` (``mati recover FILE``) turns into a valid MCAP, losing
 at most the last flush interval. The records themselves are written by mcap's ``Writer``.
 """
 
@@ -305,7 +305,7 @@ class BagWriter:
 
         A call cut short after the footer (an exception in flush, fsync or rename) can be
         repeated and completes the file; one cut short while the summary was being written
-        leaves the ``.part`` file (for :func:`~mati_monitor.bag.recover.recover`) and raises
+        leaves the ``.part`` file (for :func:`~mati_monitor.bag.salvage.recover`) and raises
         :class:`BagError` again.
         """
         if self._renamed:
