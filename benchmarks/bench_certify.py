@@ -57,7 +57,7 @@ def main() -> None:
     for method in ('grid', 'adaptive'):
         program.solve_seconds = 0.0
         start = time.perf_counter()
-        cert = certify(model, method=method, program=program)
+        cert = certify(model, method=method, backend=program)
         runs[method] = (cert, time.perf_counter() - start, program.solve_seconds)
 
     print(f'Table 1 (Example 2, TOD), {len(model.deltas)} deltas')

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import yaml
 
-from mati_monitor.certify.polynomial import parse_polynomial_section
+from mati_monitor.certify.polynomial_loop import parse_polynomial_section
 from mati_monitor.certify.protocol import make_protocol
 from mati_monitor.certify.search import search_k
 from mati_monitor.certify.sos import SosProgram

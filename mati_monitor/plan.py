@@ -10,8 +10,7 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from mati_monitor.certify.engine import load_or_certify, require
-from mati_monitor.certify.model import load_model
+from mati_monitor.certify import Verified, load_model, load_or_certify, require
 from mati_monitor.errors import ConfigError
 from mati_monitor.loops import LoopConfig
 from mati_monitor.units import NS_PER_S
@@ -36,7 +35,7 @@ class LoopPlan:
     method : str
         ``'fixed'``, or ``'hertneck2021 k=0.893'`` (the improved bound of Corollary 1 / the SOS
         certificate at that k).
-    verified : str
+    verified : Verified
         ``'exact'``, ``'numeric'``, or ``'fixed'`` for a configured MATI.
     protocol : str or None
         Scheduling protocol name of the model (None for a fixed MATI).
@@ -53,7 +52,7 @@ class LoopPlan:
     mati_s: float
     delta: float | None
     method: str
-    verified: str
+    verified: Verified
     protocol: str | None
     gamma: float | None = None
     L: float | None = None
@@ -99,7 +98,8 @@ def plan_loop(loop: LoopConfig, use_cache: bool = True,
     """
     if loop.mati_s is not None:
         plan = LoopPlan(config=loop, mati_ns=mati_to_ns(loop.mati_s), mati_s=loop.mati_s,
-                        delta=None, method='fixed', verified='fixed', protocol=None)
+                        delta=None, method='fixed', verified=Verified.FIXED,
+                        protocol=None)
         if log:
             log(f'loop {loop.name}: fixed MATI {loop.mati_s:g} s from the config (not '
                 'certified here)')

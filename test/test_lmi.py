@@ -113,7 +113,7 @@ def test_certified_mati_does_not_depend_on_the_time_unit(example2, speed):
     # tau is a time: the loop sped up by `speed` (and delta with it, a rate) must give
     # tau / speed, baseline included, not a MATI eaten by a fixed solver margin.
     model, program = example2
-    reference = certify(model, [0.1, 2.0], program=program)
+    reference = certify(model, [0.1, 2.0], backend=program)
     fast = certify(_in_time_unit(model, speed), [0.1 * speed, 2.0 * speed])
     assert not fast.failures
     for ref, res in zip(reference.results, fast.results, strict=True):
@@ -124,8 +124,8 @@ def test_certified_mati_does_not_depend_on_the_time_unit(example2, speed):
 
 def test_adaptive_reaches_grid_within_0_1_percent(example2):
     model, program = example2
-    grid = certify(model, method='grid', program=program)
-    adaptive = certify(model, method='adaptive', program=program)
+    grid = certify(model, method='grid', backend=program)
+    adaptive = certify(model, method='adaptive', backend=program)
     for g, a in zip(grid.results, adaptive.results, strict=True):
         assert a.solves <= 60 < g.solves
         assert a.improved.mati_s >= g.improved.mati_s * (1 - 1e-3)

@@ -12,10 +12,12 @@ from mati_monitor.certify.polynomial import (
     MAX_DEGREE,
     MAX_EXPONENT,
     MAX_TEXT,
-    MAX_V_DEGREE,
     Polynomial,
-    PolynomialLoop,
     parse_expression,
+)
+from mati_monitor.certify.polynomial_loop import (
+    MAX_V_DEGREE,
+    PolynomialLoop,
     parse_polynomial_section,
 )
 from mati_monitor.errors import ExpressionError, ModelError

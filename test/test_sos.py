@@ -13,11 +13,12 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from mati_monitor.certify.bound import mati_bound
-from mati_monitor.certify.lmi import L_INFLATION
-from mati_monitor.certify.polynomial import parse_expression, parse_polynomial_section
+from mati_monitor.certify.exact import L_INFLATION
+from mati_monitor.certify.polynomial import parse_expression
+from mati_monitor.certify.polynomial_loop import parse_polynomial_section
 from mati_monitor.certify.protocol import make_protocol
 from mati_monitor.certify.search import search_k
-from mati_monitor.certify.sos import MAX_VERTICES, SosProgram, recheck_point
+from mati_monitor.certify.sos import MAX_VERTICES, SosProgram
 from mati_monitor.errors import ModelError
 
 DELTA = 0.1
@@ -153,7 +154,7 @@ def test_certified_mati_does_not_depend_on_the_time_unit(search1, example1, spee
     coef = found.best.certificate['V_coefficients']
     assert coef['x**4'] / speed == pytest.approx(
         search1.best.certificate['V_coefficients']['x**4'], rel=1e-3)
-    again = recheck_point(fast, SD, found.best, DELTA * speed)
+    again = SosProgram(fast, SD).recheck(found.best, DELTA * speed)
     assert again.verified == 'exact' and again.mati_s == found.best.mati_s
 
 
@@ -205,7 +206,7 @@ def test_certificate_is_json_and_rechecks(search1, example1):
         [cert['V_coefficients'][m] for m in ('x**2', 'x**3', 'x**4')])
     assert parse_expression(cert['V_exact'], names) == checked
     loaded = replace(best, certificate=json.loads(json.dumps(cert, allow_nan=False)))
-    again = recheck_point(example1, SD, loaded, DELTA)
+    again = SosProgram(example1, SD).recheck(loaded, DELTA)
     assert again.verified == 'exact' and again.mati_s == best.mati_s
     # A tampered certificate fails: a smaller gamma, another V, a missing Gram matrix.
     for change in (lambda c: c.update(gamma_checked=best.gamma * 0.99),
@@ -215,7 +216,7 @@ def test_certificate_is_json_and_rechecks(search1, example1):
                    lambda c: c['gram'].update(basis=['x', 'e'])):
         bad = json.loads(json.dumps(cert))
         change(bad)
-        out = recheck_point(example1, SD, replace(best, certificate=bad), DELTA)
+        out = SosProgram(example1, SD).recheck(replace(best, certificate=bad), DELTA)
         assert out.verified == 'failed' and out.mati_s == 0.0 and not out.ok
 
 
@@ -223,9 +224,9 @@ def test_numeric_check_and_exact_proof(example1):
     prog = SosProgram(example1, SD, exact_limit=0)
     point = prog.solve(0.5, DELTA)
     assert point.verified == 'numeric' and point.certificate['proof'] == ['numeric']
-    proved = prog.prove_exact(point, DELTA)
+    proved = prog.prove(point, DELTA)
     assert proved.verified == 'exact' and proved.mati_s == pytest.approx(point.mati_s, rel=1e-12)
-    assert prog.prove_exact(proved, DELTA) is proved
+    assert prog.prove(proved, DELTA) is proved
 
 
 # -- Example 2: the SOS path on a linear loop agrees with the LMI ------------------------------

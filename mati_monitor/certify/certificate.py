@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from mati_monitor.certify.search import KPoint
+from mati_monitor.certify.point import KPoint, Verified
 from mati_monitor.errors import ConfigError
 
 __all__ = ['DeltaResult', 'Certificate', 'FORMAT', 'cache_dir', 'versions',
@@ -25,10 +25,10 @@ __all__ = ['DeltaResult', 'Certificate', 'FORMAT', 'cache_dir', 'versions',
 FORMAT = 'mati_monitor/certificate'
 FORMAT_VERSION = 1
 
-_ORDER = {'exact': 2, 'numeric': 1, 'failed': 0}
+_ORDER = {Verified.EXACT: 2, Verified.NUMERIC: 1, Verified.FAILED: 0}
 
 
-def weakest_verification(*levels: str) -> str:
+def weakest_verification(*levels: Verified) -> Verified:
     """Return the weakest of several ``verified`` values (exact > numeric > failed)."""
     return min(levels, key=lambda level: _ORDER.get(level, 0))
 
@@ -61,7 +61,7 @@ class DeltaResult:
     curve: tuple[tuple[float, float], ...] = ()
 
     @property
-    def verified(self) -> str:
+    def verified(self) -> Verified:
         """The weaker verification of the reported points (a baseline without a checked
         certificate is reported as none, not as a MATI, and does not count)."""
         levels = [self.improved.verified]
@@ -93,7 +93,7 @@ def _point_from_json(data: dict | None) -> KPoint | None:
     return KPoint(k=float(data['k']), mati_s=float(data['mati']),
                   gamma=None if data['gamma'] is None else float(data['gamma']),
                   L=float(data['L']), status=str(data['status']),
-                  verified=str(data['verified']), certificate=data.get('certificate'))
+                  verified=Verified(data['verified']), certificate=data.get('certificate'))
 
 
 @dataclass(frozen=True)
@@ -115,6 +115,10 @@ class Certificate:
         Deltas for which no MATI could be certified.
     solver : str
     versions : dict
+    stability : str
+        What the certificate proves about the loop (``'UGES'`` or ``'UGAS'``), from the back
+        end that computed or rechecked it; empty for a file loaded and not yet rechecked. Not
+        saved: it follows from the model.
     """
 
     model_name: str
@@ -127,6 +131,7 @@ class Certificate:
     failures: tuple[tuple[float, str], ...] = ()
     solver: str = 'CLARABEL'
     versions: dict = field(default_factory=dict)
+    stability: str = ''
 
     def result_for(self, delta: float) -> DeltaResult | None:
         """Return the result for ``delta`` (compared to 1e-12 relative), if certified."""

@@ -26,29 +26,37 @@ back. :math:`\tau` scales as :math:`1/\omega`; the checks below run on the loop 
 A solver's answer is not a proof. :meth:`LmiProgram.solve` rebuilds :math:`\Lambda` in numpy
 from the returned :math:`P` and an inflated :math:`\gamma^2` and requires
 :math:`\lambda_{\max}(\Lambda) < 0` and :math:`\lambda_{\min}(P) > 0` with a margin
-(``verified='numeric'``). :meth:`LmiProgram.prove_exact` then repeats the check in exact
-rational arithmetic (the model's numbers as written, :math:`P` and :math:`\gamma^2` as the
-exact binary fractions of the floats) by an :math:`LDL^\top` factorisation whose pivots must
-all be positive, and also proves :math:`L_k \ge M_W \underline{\alpha}_W^{-1}\|(1-k)F\|`
-(``verified='exact'``).
+(``verified='numeric'``). :meth:`LmiProgram.prove` (:func:`prove_exact`) then repeats the
+check in exact rational arithmetic (the model's numbers as written, :math:`P` and
+:math:`\gamma^2` as the exact binary fractions of the floats) by an :math:`LDL^\top`
+factorisation whose pivots must all be positive
+(:func:`mati_monitor.certify.exact.is_positive_definite_exact`), and also proves
+:math:`L_k \ge M_W \underline{\alpha}_W^{-1}\|(1-k)F\|`
+(``verified='exact'``). :meth:`LmiProgram.recheck` repeats both checks for a point loaded
+from a file, from its stored :math:`P` and :math:`\gamma^2` alone.
 """
 
 import math
-import time
-import warnings
 from dataclasses import replace
 from fractions import Fraction
 
 import cvxpy as cp
 import numpy as np
 
+from mati_monitor.certify.backend import run_solver
 from mati_monitor.certify.bound import mati_bound
+from mati_monitor.certify.exact import (
+    L_INFLATION,
+    eye_exact,
+    is_positive_definite_exact,
+    power_of_two_near,
+)
 from mati_monitor.certify.model import LinearNCS
+from mati_monitor.certify.point import KPoint, Verified
 from mati_monitor.certify.protocol import Protocol
-from mati_monitor.certify.search import KPoint
 
-__all__ = ['LmiProgram', 'lmi_matrix', 'gain_bound_L', 'is_positive_definite_exact',
-           'check_numeric', 'prove_exact', 'time_scale', 'power_of_two_near']
+__all__ = ['LmiProgram', 'lmi_matrix', 'gain_bound_L', 'check_numeric', 'prove_exact',
+           'time_scale']
 
 #: Relative inflations of gamma^2 tried, in order, until the LMI holds with a margin.
 INFLATIONS = (1e-7, 1e-6, 1e-5, 1e-4, 1e-3)
@@ -63,8 +71,6 @@ P_FLOOR = 1e-7
 #: direction without an e-component, where inflating gamma cannot restore the sign. In the
 #: program's time unit.
 LMI_SLACK = 1e-6
-#: L_k is rounded up by this relative amount so that the exact check of eq_L_lin is strict.
-L_INFLATION = 1e-12
 #: Above this size (n_x + n_e) the exact proof is skipped: rational elimination gets slow.
 EXACT_MAX_SIZE = 40
 
@@ -80,26 +86,11 @@ def time_scale(ncs: LinearNCS) -> float:
     return power_of_two_near(float(np.linalg.norm(full, 2)) if full.size else 0.0)
 
 
-def power_of_two_near(rate: float) -> float:
-    """The power of two nearest to ``rate`` in ratio; 1 for 0 or a non-finite rate."""
-    if not math.isfinite(rate) or rate <= 0.0:
-        return 1.0
-    # Far from float range limits, so that scaled data and the mapping back stay exact.
-    return math.ldexp(1.0, max(-200, min(200, round(math.log2(rate)))))
-
-
 def _m_w2_exact(protocol: Protocol) -> Fraction:
     # RR has M_W = sqrt(l): its square is exact. Otherwise the number as written.
     if protocol.name == 'RR':
         return Fraction(protocol.nodes)
     return Fraction(repr(protocol.M_W)) ** 2
-
-
-def _eye_exact(n: int) -> np.ndarray:
-    out = np.full((n, n), Fraction(0), dtype=object)
-    for i in range(n):
-        out[i, i] = Fraction(1)
-    return out
 
 
 def lmi_matrix(ncs: LinearNCS, protocol: Protocol, P: np.ndarray, gamma2: float, k: float,
@@ -135,31 +126,6 @@ def gain_bound_L(ncs: LinearNCS, protocol: Protocol, k: float) -> float:
     return protocol.M_W / protocol.alpha_W * norm * (1.0 + L_INFLATION)
 
 
-def is_positive_definite_exact(S) -> bool:
-    """Decide exactly whether a symmetric matrix of Fractions is positive definite.
-
-    ``S`` is a square numpy object array or a list of rows (Fractions or ints); it is not
-    modified.
-
-    Uses symmetric Gaussian elimination (LDL^T without pivoting): a symmetric matrix is
-    positive definite iff every pivot is positive (Sylvester's criterion).
-    """
-    n = len(S)
-    work = [[Fraction(S[i][j]) for j in range(n)] for i in range(n)]
-    for p in range(n):
-        pivot = work[p][p]
-        if pivot <= 0:
-            return False
-        row = work[p]
-        for i in range(p + 1, n):
-            factor = work[i][p] / pivot
-            if factor:
-                target = work[i]
-                for j in range(p + 1, n):
-                    target[j] -= factor * row[j]
-    return True
-
-
 class LmiProgram:
     """The parametrised LMI of eq. ``eq_lmi`` for one loop, compiled once.
 
@@ -177,7 +143,18 @@ class LmiProgram:
     omega : float
         The rate the program is solved in (:func:`time_scale`); ``P`` and ``gamma2`` of the
         returned points are in the loop's own unit.
+    solve_seconds : float
+        Wall time spent inside the solver, all solves.
+
+    Notes
+    -----
+    This is the back end (:class:`mati_monitor.certify.backend.Backend`) of linear models.
     """
+
+    #: Name of the program in messages.
+    name = 'LMI'
+    #: Corollary 1 gives a quadratic V, so uniform global exponential stability.
+    stability = 'UGES'
 
     def __init__(self, ncs: LinearNCS, protocol: Protocol, solver: str = 'CLARABEL') -> None:
         self.ncs = ncs
@@ -219,39 +196,59 @@ class LmiProgram:
         L = gain_bound_L(self.ncs, self.protocol, k)
         omega = self.omega
         self._k.value, self._k2.value, self._d2.value = k, k * k, (delta / omega) ** 2
-        start = time.perf_counter()
-        try:
-            with warnings.catch_warnings():
-                # optimal_inaccurate is reported in the status and handled below.
-                warnings.simplefilter('ignore')
-                self._problem.solve(solver=self.solver)
-            status = self._problem.status
-        except cp.error.SolverError:
-            status = 'solver_error'
-        finally:
-            self.solve_seconds += time.perf_counter() - start
+        status, seconds, _ = run_solver(self._problem, self.solver)
+        self.solve_seconds += seconds
         if status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) or self._g2.value is None:
-            return KPoint(k, 0.0, None, L, status, 'failed')
+            return KPoint(k, 0.0, None, L, status, Verified.FAILED)
         # Back to the loop's own time unit (exact: omega is a power of two).
         P = omega * np.array(self._P.value, dtype=float)
         P = 0.5 * (P + P.T)
         gamma2 = omega * omega * float(self._g2.value)
         checked = check_numeric(self.ncs, self.protocol, P, gamma2, k, delta)
         if checked is None:
-            return KPoint(k, 0.0, None, L, status, 'failed', {'P': P.tolist()})
+            return KPoint(k, 0.0, None, L, status, Verified.FAILED, {'P': P.tolist()})
         gamma = math.sqrt(checked)
         return KPoint(k, mati_bound(gamma, L, self.protocol.lam), gamma, L, status,
-                      'numeric', {'P': P.tolist(), 'gamma2': checked,
-                                  'gamma2_solver': gamma2})
+                      Verified.NUMERIC, {'P': P.tolist(), 'gamma2': checked,
+                                         'gamma2_solver': gamma2})
 
-    def check_numeric(self, P: np.ndarray, gamma2: float, k: float,
-                      delta: float) -> float | None:
-        """Check eq. ``eq_lmi`` for this loop; see :func:`check_numeric`."""
-        return check_numeric(self.ncs, self.protocol, P, gamma2, k, delta)
-
-    def prove_exact(self, point: KPoint, delta: float) -> KPoint:
-        """Prove a checked point exactly; see :func:`prove_exact`."""
+    def prove(self, point: KPoint, delta: float) -> KPoint:
+        """Prove a numerically checked point exactly; see :func:`prove_exact`."""
         return prove_exact(self.ncs, self.protocol, point, delta)
+
+    def recheck(self, point: KPoint | None, delta: float) -> KPoint | None:
+        r"""Check a stored point again from its ``P`` and ``gamma2`` alone (e.g. from JSON).
+
+        :math:`L_k` is recomputed and may not exceed the stored one; eq. ``eq_lmi`` is
+        rebuilt from ``P`` with the stored (already inflated) :math:`\gamma^2` or a
+        slightly larger one (:func:`check_numeric` with ``(0.0,) + INFLATIONS``), and the
+        MATI is recomputed from the rechecked values. A point stored as exact is proved
+        exactly again.
+
+        Returns
+        -------
+        KPoint or None
+            ``point`` itself if it is None or not a checked point; otherwise the rechecked
+            point, with ``verified='failed'`` and ``mati_s=0`` if anything does not hold.
+        """
+        if point is None or not point.ok:
+            return point
+        failed = replace(point, verified=Verified.FAILED, mati_s=0.0)
+        try:
+            P = np.array(point.certificate['P'], dtype=float)
+            gamma2 = float(point.certificate['gamma2'])
+        except (TypeError, KeyError, ValueError):
+            return failed
+        L = gain_bound_L(self.ncs, self.protocol, point.k)
+        checked = check_numeric(self.ncs, self.protocol, P, gamma2, point.k, delta,
+                                inflations=(0.0,) + INFLATIONS)
+        if checked is None or L > point.L * (1 + 1e-9):
+            return failed
+        gamma = checked ** 0.5
+        fresh = replace(point, gamma=gamma, L=L, verified=Verified.NUMERIC,
+                        mati_s=mati_bound(gamma, L, self.protocol.lam),
+                        certificate=dict(point.certificate, gamma2=checked))
+        return self.prove(fresh, delta) if point.verified == Verified.EXACT else fresh
 
 
 def check_numeric(ncs: LinearNCS, protocol: Protocol, P: np.ndarray, gamma2: float, k: float,
@@ -286,7 +283,7 @@ def prove_exact(ncs: LinearNCS, protocol: Protocol, point: KPoint, delta: float)
     arithmetic and requires each to be positive definite. Returns the point with
     ``verified='exact'`` when all three hold, else unchanged.
     """
-    if point.verified != 'numeric' or point.certificate is None:
+    if point.verified != Verified.NUMERIC or point.certificate is None:
         return point
     if ncs.n_x + ncs.n_e > EXACT_MAX_SIZE:
         return point
@@ -299,7 +296,7 @@ def prove_exact(ncs: LinearNCS, protocol: Protocol, point: KPoint, delta: float)
     d2 = Fraction(repr(delta)) ** 2
     m2 = _m_w2_exact(protocol)
     a2 = Fraction(repr(protocol.alpha_W)) ** 2
-    eye_x, eye_e = _eye_exact(ncs.n_x), _eye_exact(ncs.n_e)
+    eye_x, eye_e = eye_exact(ncs.n_x), eye_exact(ncs.n_e)
     top_left = A.T @ P + P @ A + eye_x * d2 + (C.T @ C) * m2
     top_right = (C.T @ F) * (k * m2) + P @ E
     bottom = eye_e * (-a2 * (g2 - d2)) + (F.T @ F) * (m2 * k * k)
@@ -308,5 +305,5 @@ def prove_exact(ncs: LinearNCS, protocol: Protocol, point: KPoint, delta: float)
     l_gap = eye_e * (a2 * L * L) - (F.T @ F) * (m2 * (1 - k) ** 2)
     if is_positive_definite_exact(P) and is_positive_definite_exact(neg_lam) \
             and (ncs.n_e == 0 or not F.any() or is_positive_definite_exact(l_gap)):
-        return replace(point, verified='exact')
+        return replace(point, verified=Verified.EXACT)
     return point

@@ -82,6 +82,11 @@ class LinearNCS:
         """Dimension of the network-induced error e."""
         return self.E.shape[1]
 
+    def record(self) -> dict:
+        """The loop as recorded in a certificate: the four matrices as float lists."""
+        return {key: value.tolist() for key, value in
+                (('A', self.A), ('E', self.E), ('C', self.C), ('F', self.F))}
+
 
 @dataclass(frozen=True)
 class Model:
@@ -93,7 +98,7 @@ class Model:
         The model's name (the file stem when the file gives none).
     kind : str
         ``'linear'`` or ``'polynomial'``.
-    loop : LinearNCS or mati_monitor.certify.polynomial.PolynomialLoop
+    loop : LinearNCS or mati_monitor.certify.polynomial_loop.PolynomialLoop
         The loop's dynamics.
     nodes : tuple of tuple of int
         Partition of the networked vector e into network nodes.
@@ -122,6 +127,10 @@ class Model:
     plant: dict | None
     source: str
     digest: str
+
+    def record(self) -> dict:
+        """The model content a certificate records: the loop's own record and the nodes."""
+        return self.loop.record() | {'nodes': [list(n) for n in self.nodes]}
 
 
 def _fraction(value: Any, where: str) -> Fraction:
@@ -161,6 +170,18 @@ def _check_shape(mat: np.ndarray, expected: tuple[int, int], where: str) -> None
     if mat.shape != expected:
         raise ModelError(f'{where}: expected shape ({expected[0]}, {expected[1]}) but found '
                          f'({mat.shape[0]}, {mat.shape[1]})')
+
+
+def _require(section: dict, keys: tuple[str, ...], where: str) -> None:
+    for key in keys:
+        if key not in section:
+            raise ModelError(f'{where} lacks matrix {key}')
+
+
+def _square(value: Any, where: str) -> np.ndarray:
+    mat = _matrix(value, where)
+    _check_shape(mat, (mat.shape[0], mat.shape[0]), where)
+    return mat
 
 
 def _zeros(rows: int, cols: int) -> np.ndarray:
@@ -212,12 +233,9 @@ def ncs_from_plant_controller(plant: dict, controller: dict, networked: str,
     """
     plant = _mapping(plant, f'{where}: plant', {'A', 'B', 'C'})
     controller = _mapping(controller, f'{where}: controller', {'A', 'B', 'C', 'D'})
-    for key in ('A', 'B'):
-        if key not in plant:
-            raise ModelError(f'{where}: plant lacks matrix {key}')
-    Ap = _matrix(plant['A'], f'{where}: plant.A')
+    _require(plant, ('A', 'B'), f'{where}: plant')
+    Ap = _square(plant['A'], f'{where}: plant.A')
     n_p = Ap.shape[0]
-    _check_shape(Ap, (n_p, n_p), f'{where}: plant.A')
     Bp = _matrix(plant['B'], f'{where}: plant.B')
     if Bp.shape[0] != n_p and Bp.shape == (1, n_p):
         Bp = Bp.T.copy()  # a column written as a flat list
@@ -282,12 +300,9 @@ def ncs_from_plant_controller(plant: dict, controller: dict, networked: str,
 
 def _ncs_direct(section: Any, where: str) -> LinearNCS:
     section = _mapping(section, f'{where}: ncs', {'A', 'E', 'C', 'F'})
-    for key in ('A', 'E', 'C', 'F'):
-        if key not in section:
-            raise ModelError(f'{where}: ncs lacks matrix {key}')
-    A = _matrix(section['A'], f'{where}: ncs.A')
+    _require(section, ('A', 'E', 'C', 'F'), f'{where}: ncs')
+    A = _square(section['A'], f'{where}: ncs.A')
     n_x = A.shape[0]
-    _check_shape(A, (n_x, n_x), f'{where}: ncs.A')
     E = _matrix(section['E'], f'{where}: ncs.E')
     _check_shape(E, (n_x, E.shape[1]), f'{where}: ncs.E')
     n_e = E.shape[1]
@@ -408,7 +423,7 @@ def parse_model(data: Any, source: str = 'model', default_name: str = 'model') -
     networked = None
     plant_data = None
     if forms[0] == 'polynomial':
-        from mati_monitor.certify.polynomial import parse_polynomial_section
+        from mati_monitor.certify.polynomial_loop import parse_polynomial_section
         loop = parse_polynomial_section(data['polynomial'], where)
         n_e = len(loop.errors)
         kind = 'polynomial'

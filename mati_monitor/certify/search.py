@@ -13,51 +13,14 @@ the coarse grid guards against a second, distant maximum).
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
 
-__all__ = ['KPoint', 'SearchResult', 'search_k', 'SEARCH_METHODS']
+from mati_monitor.certify.point import KPoint
+
+__all__ = ['SearchResult', 'search_k', 'SEARCH_METHODS']
 
 SEARCH_METHODS = ('adaptive', 'grid')
 
 _GOLDEN = (math.sqrt(5.0) - 1.0) / 2.0
-
-
-@dataclass(frozen=True)
-class KPoint:
-    r"""The outcome of one certificate solve at a fixed :math:`k`.
-
-    Attributes
-    ----------
-    k : float
-        The tuning parameter.
-    mati_s : float
-        Bound of eq. ``eq_bound`` for the *checked* ``gamma`` and ``L``; 0 when no
-        certificate was found or it failed the check.
-    gamma : float or None
-        Checked gain :math:`\gamma_k` (the solver's value, slightly inflated until the
-        conditions held with a margin); None when infeasible.
-    L : float
-        :math:`L_k` (eq. ``eq_L_lin`` or its polynomial analogue).
-    status : str
-        Solver status (``'optimal'``, ``'infeasible'``, ...).
-    verified : str
-        ``'exact'``, ``'numeric'`` or ``'failed'``.
-    certificate : Any
-        What proves it: ``{'P': [[..]], ...}`` for the LMI, the Gram data and ``V`` for SOS.
-    """
-
-    k: float
-    mati_s: float
-    gamma: float | None
-    L: float
-    status: str
-    verified: str
-    certificate: Any = None
-
-    @property
-    def ok(self) -> bool:
-        """Whether this point holds a checked certificate."""
-        return self.verified in ('exact', 'numeric') and self.mati_s > 0.0
 
 
 @dataclass(frozen=True)
