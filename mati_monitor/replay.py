@@ -151,7 +151,7 @@ class LoopReplay:
             'warnings': status.warnings,
             'violations': [violation.as_dict() for violation in self.violations],
             'mati_ns': self.plan.mati_ns,
-            'warn_s': status.warn_ns / NS_PER_S,
+            'warn_s': seconds(status.warn_ns),
             'method': self.plan.method,
             'verified': self.plan.verified,
             'delta': self.plan.delta,
