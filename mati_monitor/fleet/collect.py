@@ -10,6 +10,7 @@ written from it afterwards in the discovered order, never held whole in memory.
 import heapq
 import json
 import tempfile
+import time
 from collections.abc import Iterator
 from dataclasses import dataclass
 
@@ -63,7 +64,13 @@ def row_key(row: LoopRow) -> tuple:
 
 @dataclass(frozen=True)
 class FleetTotals:
-    """Totals of a fleet run (the ``totals`` of ``--json``)."""
+    """Totals of a fleet run (the ``totals`` of ``--json``).
+
+    ``seconds`` is the wall time from the start of the engine to the last result;
+    ``first_result_s`` the part of it until the first result came back (the engine's start-up,
+    e.g. a local Ray instance, plus one bag); ``worker_cpu_s`` the CPU time the bags took in
+    the workers.
+    """
 
     bags: int
     checked: int
@@ -74,6 +81,8 @@ class FleetTotals:
     messages: int
     worst_ratio: float | None
     seconds: float
+    first_result_s: float | None = None
+    worker_cpu_s: float = 0.0
 
     def as_dict(self) -> dict[str, object]:
         """JSON-ready totals."""
@@ -81,7 +90,8 @@ class FleetTotals:
                 'loops': self.loops, 'violations': self.violations,
                 'bags_with_violations': self.bags_with_violations,
                 'messages': self.messages, 'worst_ratio': self.worst_ratio,
-                'seconds': self.seconds}
+                'seconds': self.seconds, 'first_result_s': self.first_result_s,
+                'worker_cpu_s': self.worker_cpu_s}
 
 
 def _rows(outcome: BagOutcome) -> list[LoopRow]:
@@ -120,10 +130,13 @@ class FleetCollector:
         self.done = 0
         self.errors = 0
         self.messages = 0
+        self.worker_cpu_s = 0.0
         self.violations = 0
         self.bags_with_violations = 0
         self.histogram = np.zeros(HIST_BINS, dtype=np.int64)
         self.warnings: list[str] = []
+        #: time.monotonic() when the first outcome came.
+        self.first_result: float | None = None
         self._worst = worst
         self._heap: list[tuple[float, int, str, tuple]] = []
         self._spool = tempfile.TemporaryFile(mode='w+b') if spool else None  # noqa: SIM115
@@ -143,8 +156,11 @@ class FleetCollector:
 
     def add(self, outcome: BagOutcome) -> None:
         """Merge one bag's outcome."""
+        if self.done == 0:
+            self.first_result = time.monotonic()
         self.done += 1
         self.messages += outcome.messages
+        self.worker_cpu_s += outcome.cpu_s
         rows = _rows(outcome)
         self.rows.extend(rows)
         if outcome.error is not None:
@@ -191,12 +207,15 @@ class FleetCollector:
         """The table's rows, worst first."""
         return sorted(self.rows, key=row_key)
 
-    def totals(self, seconds: float) -> FleetTotals:
-        """The totals after ``seconds`` of wall time."""
+    def totals(self, started: float) -> FleetTotals:
+        """The totals of a run whose engine started at ``started`` (time.monotonic())."""
+        seconds = time.monotonic() - started
+        first = None if self.first_result is None else self.first_result - started
         ratios = [row.ratio for row in self.rows if row.ratio is not None]
         return FleetTotals(bags=self.bags, checked=self.done - self.errors, errors=self.errors,
                            loops=sum(1 for row in self.rows if row.loop is not None),
                            violations=self.violations,
                            bags_with_violations=self.bags_with_violations,
                            messages=self.messages,
-                           worst_ratio=max(ratios) if ratios else None, seconds=seconds)
+                           worst_ratio=max(ratios) if ratios else None, seconds=seconds,
+                           first_result_s=first, worker_cpu_s=self.worker_cpu_s)

@@ -96,6 +96,9 @@ class BagOutcome:
         Messages of the loops' topics read.
     seconds : float
         Time the task took.
+    cpu_s : float
+        CPU time of the worker process during the task (with ``seconds`` it tells a busy
+        machine from a slow bag).
     histogram : tuple of int or None
         Counts of interval / MATI over all loops in :data:`HIST_BINS` bins (``--report``).
     traces : tuple of LoopTrace
@@ -109,6 +112,7 @@ class BagOutcome:
     warnings: tuple[str, ...] = ()
     messages: int = 0
     seconds: float = 0.0
+    cpu_s: float = 0.0
     histogram: tuple[int, ...] | None = None
     traces: tuple = ()
 
@@ -170,7 +174,7 @@ def check_bag(index: int, bag: FleetBag, context: FleetContext) -> BagOutcome:
     """
     from mati_monitor.replay import check_coverage, json_safe, replay_bags
 
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), time.process_time()
     try:
         results = replay_bags(bag.files, context.loops, stamp=context.stamp,
                               plans=context.plans)
@@ -187,5 +191,5 @@ def check_bag(index: int, bag: FleetBag, context: FleetContext) -> BagOutcome:
                           seconds=time.perf_counter() - start)
     return BagOutcome(index, bag, None, loops=loops, warnings=warnings,
                       messages=sum(result.messages + result.malformed for result in results),
-                      seconds=time.perf_counter() - start, histogram=histogram,
-                      traces=traces)
+                      seconds=time.perf_counter() - start,
+                      cpu_s=time.process_time() - cpu, histogram=histogram, traces=traces)
