@@ -350,6 +350,28 @@ def test_bad_options_are_one_line_exit_2(tmp_path, capsys):
     assert 'no such file or directory' in capsys.readouterr().err
 
 
+def test_histogram_bins_from_one_hold_exactly_the_violations(tmp_path):
+    from mati_monitor.fleet import FleetBag, FleetContext, check_bag
+    from mati_monitor.fleet.task import HIST_STEP
+    from mati_monitor.loops import load_loops
+    from mati_monitor.plan import plan_loop
+
+    mati_ns = 300 * MS
+    steps = [REGULAR] * 5 + [mati_ns, mati_ns + 1, REGULAR, 3 * mati_ns, 1] + [REGULAR] * 3
+    bag = write_bag(tmp_path / 'a.mcap', steps)
+    loops = load_loops(write_config(tmp_path / 'loops.yaml', mati_s=mati_ns / NS_PER_S))
+    context = FleetContext(loops=loops, plans=tuple(plan_loop(loop) for loop in loops),
+                           report=True)
+    outcome = check_bag(0, FleetBag(str(bag), (str(bag),)), context)
+    assert outcome.error is None
+    first_above = round(1 / HIST_STEP)   # bins are (k step, (k + 1) step]
+    violations = len(outcome.loops[0]['violations'])
+    assert violations == 2 and sum(outcome.histogram[first_above:]) == violations
+    assert sum(outcome.histogram) == len(steps)
+    (trace,) = outcome.traces
+    assert float(trace.high.max()) == pytest.approx(3 * mati_ns / NS_PER_S)
+
+
 def test_discovery_rules(tmp_path):
     write_bag(tmp_path / 'b.mcap', [REGULAR] * 3)
     write_bag(tmp_path / 'a' / 'x.mcap', [REGULAR] * 3)

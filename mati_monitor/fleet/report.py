@@ -51,7 +51,8 @@ def _histogram_png(counts: np.ndarray) -> bytes:
              log=bool(counts.any()))
     axes.axvline(1.0, color='tab:red', lw=1.2, label='MATI')
     axes.set_xlim(0.0, HIST_BINS * HIST_STEP)
-    axes.set_xlabel(f'transmission interval / MATI (last bin: >= {HIST_STEP * (HIST_BINS - 1):g})')
+    axes.set_xlabel('transmission interval / MATI (bins closed on the right; red: above the '
+                    f'MATI; last bin: > {HIST_STEP * (HIST_BINS - 1):g})')
     axes.set_ylabel('intervals (all bags and loops)')
     axes.set_title('fleet histogram of interval / MATI', fontsize=10)
     axes.grid(alpha=0.3)

@@ -26,7 +26,7 @@ __all__ = ['FleetContext', 'LoopTrace', 'BagOutcome', 'check_bag', 'HIST_STEP', 
 
 #: Width of a bin of the fleet histogram of interval / MATI.
 HIST_STEP = 0.025
-#: Bins of the fleet histogram: [0, 2) in HIST_STEP steps and a last bin for >= 2 x MATI.
+#: Bins of the fleet histogram: (0, 2] in HIST_STEP steps and a last bin for > 2 x MATI.
 HIST_BINS = 81
 #: Points of a loop's interval trace shipped back for the report (min and max per bin).
 TRACE_POINTS = 600
@@ -132,7 +132,9 @@ def _histogram(results: Sequence) -> tuple[int, ...]:
     counts = np.zeros(HIST_BINS, dtype=np.int64)
     for result in results:
         ratio = _intervals_ns(result) / result.mati_ns
-        index = np.minimum((ratio / HIST_STEP).astype(np.int64), HIST_BINS - 1)
+        # Bins are closed on the right, (k step, (k + 1) step]: an interval equal to the MATI
+        # (allowed) falls below 1, so the bins from 1 up hold violations and nothing else.
+        index = np.clip(np.ceil(ratio / HIST_STEP).astype(np.int64) - 1, 0, HIST_BINS - 1)
         counts += np.bincount(index, minlength=HIST_BINS)
     return tuple(int(count) for count in counts)
 
