@@ -212,7 +212,7 @@ def _run(args: argparse.Namespace) -> int:
         if caught.is_set():
             return caught.exit_code()
         progress.close(collector.done, collector.messages, collector.errors)
-        totals = collector.totals(time.monotonic() - clock)
+        totals = collector.totals(clock)
         for line in collector.warnings:
             print(f'mati fleet: warning: {line}', file=sys.stderr)
         print(format_table(collector.sorted_rows(), totals))
