@@ -10,6 +10,8 @@ One YAML file (read with ``yaml.safe_load`` only) drives both the node and offli
         warn_ratio: 0.8                 # default 0.8
         reorder_window: 0.0             # seconds arrivals may be held to merge, default 0
         rr_order: [1, 0]                # round robin only: the nodes' turn (default ascending)
+        max_delay_s: null               # delay (receive - stamp) above this latches WARN
+        stamp_tolerance_s: null         # |stamp - receive| beyond this: bad stamp (null: MATI)
         channels:
           - {topic: /plant/x1, type: std_msgs/msg/Header, node: 0, stamp: header}
           - {topic: /plant/x2, node: 1} # type from the ROS graph; stamp defaults to header
@@ -20,8 +22,8 @@ and the field, e.g. ``loops.yaml: loop 'example2': channels[1].topic: ...``.
 
 import math
 import re
-from collections.abc import Callable
-from dataclasses import dataclass, replace
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, fields, replace
 from pathlib import Path
 from typing import Any, Literal
 
@@ -31,8 +33,8 @@ from mati_monitor.units import NS_PER_S
 from mati_monitor.yamlfile import read_yaml
 
 __all__ = ['ChannelConfig', 'LoopConfig', 'load_loops', 'parse_loops', 'monitor_for',
-           'resolve_topics', 'root_topic_name', 'STAMP_SOURCES', 'is_valid_topic_name',
-           'is_valid_msg_type']
+           'check_nodes', 'select_loops', 'resolve_topics', 'root_topic_name', 'STAMP_SOURCES',
+           'is_valid_topic_name', 'is_valid_msg_type']
 
 #: Where a channel's transmission time comes from: the message's ``std_msgs/Header`` stamp, or
 #: the time the monitor received it.
@@ -40,7 +42,7 @@ STAMP_SOURCES = ('header', 'receive')
 
 _TOP_KEYS = {'loops'}
 _LOOP_KEYS = {'name', 'model', 'delta', 'mati', 'warn_ratio', 'reorder_window', 'rr_order',
-              'channels'}
+              'max_delay_s', 'stamp_tolerance_s', 'channels'}
 _CHANNEL_KEYS = {'topic', 'type', 'node', 'stamp'}
 
 # rcl/rmw topic name rules without substitutions: tokens of [A-Za-z0-9_] not starting with a
@@ -100,6 +102,12 @@ class LoopConfig:
     rr_order : tuple of int or None
         For a round-robin loop, the cyclic order in which the nodes send (each node once);
         None means ascending node index.
+    max_delay_s : float or None
+        A transmission delay (receive time minus header stamp) above this latches WARN; None
+        (default) only reports the delays. The certificate assumes no delay at all.
+    stamp_tolerance_s : float or None
+        A header stamp further than this ahead of or behind its receive time is a bad stamp
+        (counted, not used); None (default) means the loop's MATI.
     """
 
     name: str
@@ -110,6 +118,8 @@ class LoopConfig:
     channels: tuple[ChannelConfig, ...]
     reorder_window_s: float = 0.0
     rr_order: tuple[int, ...] | None = None
+    max_delay_s: float | None = None
+    stamp_tolerance_s: float | None = None
 
     @property
     def nodes(self) -> tuple[int, ...]:
@@ -215,6 +225,15 @@ def _loop(data: Any, index: int, source: str, base: Path | None) -> LoopConfig:
     window = _number(data.get('reorder_window', 0.0), f'{where}: reorder_window')
     if window < 0.0:
         raise ConfigError(f'{where}: reorder_window must be >= 0 seconds, found {window!r}')
+    limits = {}
+    for key in ('max_delay_s', 'stamp_tolerance_s'):
+        value = data.get(key)
+        if value is not None:
+            value = _number(value, f'{where}: {key}')
+            if value <= 0.0:
+                raise ConfigError(f'{where}: {key} must be > 0 seconds (or null), found '
+                                  f'{data[key]!r}')
+        limits[key] = value
 
     if 'channels' not in data:
         raise ConfigError(f'{where}: channels is missing')
@@ -238,7 +257,7 @@ def _loop(data: Any, index: int, source: str, base: Path | None) -> LoopConfig:
         rr_order = tuple(rr_order)
     return LoopConfig(name=name, model_path=model_path, delta=delta, mati_s=mati_s,
                       warn_ratio=warn_ratio, channels=channels, reorder_window_s=window,
-                      rr_order=rr_order)
+                      rr_order=rr_order, **limits)
 
 
 def parse_loops(data: Any, source: str = 'loop config',
@@ -342,22 +361,85 @@ def resolve_topics(loop_cfg: LoopConfig, resolve: Callable[[str], str]) -> LoopC
     return replace(loop_cfg, channels=channels)
 
 
-def monitor_for(loop_cfg: LoopConfig, mati_ns: int, protocol_name: str | None = None,
-                error_hold_ns: int = NS_PER_S,
-                reset_threshold_ns: int | None = None) -> LoopMonitor:
-    """Build the :class:`~mati_monitor.monitor.core.LoopMonitor` of a configured loop.
+def check_nodes(loop_cfg: LoopConfig, node_count: int) -> None:
+    """Refuse a loop whose channels do not cover the nodes of its model exactly (issue 10 §6).
+
+    The certificate is for a network of ``node_count`` nodes (``0 .. node_count - 1``): a
+    channel naming another node cannot be one of them, and a node without a channel would
+    never be seen to transmit, so its silence could not be checked. The node and ``mati
+    replay`` both call this (through :func:`mati_monitor.plan.plan_loop`).
 
     Parameters
     ----------
     loop_cfg : LoopConfig
-        The loop; its topics become the channels, in order.
-    mati_ns : int
-        The MATI to check (certified, or ``loop_cfg.mati_s`` in ns).
+    node_count : int
+        Number of network nodes of the loop's model (its protocol's ``l``).
+
+    Raises
+    ------
+    ConfigError
+        One line naming the loop and the node.
+    """
+    known = range(node_count)
+    for chan in loop_cfg.channels:
+        if chan.node not in known:
+            raise ConfigError(f'loop {loop_cfg.name}: channel {chan.topic} has node '
+                              f'{chan.node}, but the model has {node_count} node(s) '
+                              f'(0..{node_count - 1})')
+    covered = {chan.node for chan in loop_cfg.channels}
+    missing = [node for node in known if node not in covered]
+    if missing:
+        raise ConfigError(f'loop {loop_cfg.name}: node {missing[0]} of the model has no '
+                          'channel (every node of the model needs at least one topic)')
+
+
+def select_loops(loops: Sequence[LoopConfig], names: Sequence[str] | None,
+                 source: str = 'loop config') -> tuple[LoopConfig, ...]:
+    """The loops named in ``names`` (in config order), or all of them for None or empty.
+
+    Raises
+    ------
+    ConfigError
+        For a name that is not a loop of the config.
+    """
+    if not names:
+        return tuple(loops)
+    known = [loop.name for loop in loops]
+    unknown = [name for name in dict.fromkeys(names) if name not in known]
+    if unknown:
+        raise ConfigError(f'{source}: no loop {", ".join(unknown)} (the loops are '
+                          f'{", ".join(known)})')
+    wanted = set(names)
+    return tuple(loop for loop in loops if loop.name in wanted)
+
+
+def _seconds_to_ns(value: float | None) -> int | None:
+    return None if value is None else round(value * NS_PER_S)
+
+
+def monitor_for(plan_or_config, mati_ns: int | None = None, protocol_name: str | None = None,
+                error_hold_ns: int = NS_PER_S,
+                reset_threshold_ns: int | None = None) -> LoopMonitor:
+    """Build the :class:`~mati_monitor.monitor.core.LoopMonitor` of a configured loop.
+
+    The one place where the node and ``mati replay`` turn a loop into its monitor, so both
+    check the same rules with the same settings.
+
+    Parameters
+    ----------
+    plan_or_config : LoopPlan or LoopConfig
+        The loop's plan (:func:`mati_monitor.plan.plan_loop`): its MATI, protocol and the
+        certificate's persistence ``persistent_n``, ``h_min_s`` and ``mad_s`` are used, and
+        its config's ``max_delay_s`` and ``stamp_tolerance_s``. Or a bare config, with
+        ``mati_ns`` (and ``protocol_name``) given.
+    mati_ns : int, optional
+        The MATI to check; required with a config, overrides the plan's.
     protocol_name : str, optional
-        The scheduling protocol; for round robin (``'RR'``, ``'round-robin'``, any case) the
-        order of nodes is checked, expected to cycle through ``loop_cfg.rr_order`` (default:
-        the sorted node indices). An explicit ``rr_order`` is also checked when the protocol
-        is unknown (a fixed MATI) or custom, and refused with TOD or sampled data.
+        The scheduling protocol (default: the plan's); for round robin (``'RR'``,
+        ``'round-robin'``, any case) the order of nodes is checked, expected to cycle
+        through the config's ``rr_order`` (default: the sorted node indices). An explicit
+        ``rr_order`` is also checked when the protocol is unknown (a fixed MATI) or custom,
+        and refused with TOD or sampled data.
     error_hold_ns : int, optional
         How long ERROR and WARN stay latched.
     reset_threshold_ns : int, optional
@@ -373,6 +455,14 @@ def monitor_for(loop_cfg: LoopConfig, mati_ns: int, protocol_name: str | None = 
         If a setting is out of range, or ``rr_order`` is given for a protocol other than
         round robin.
     """
+    plan = plan_or_config if hasattr(plan_or_config, 'config') else None
+    loop_cfg = plan.config if plan is not None else plan_or_config
+    if plan is not None:
+        mati_ns = plan.mati_ns if mati_ns is None else mati_ns
+        protocol_name = plan.protocol if protocol_name is None else protocol_name
+    if mati_ns is None:
+        raise ConfigError(f'loop {loop_cfg.name}: monitor_for needs the MATI (a plan, or '
+                          'mati_ns)')
     is_rr = protocol_name is not None and \
         protocol_name.strip().lower().replace('_', '-') in ('rr', 'round-robin')
     if loop_cfg.rr_order is not None and protocol_name is not None and not is_rr \
@@ -382,9 +472,24 @@ def monitor_for(loop_cfg: LoopConfig, mati_ns: int, protocol_name: str | None = 
     # Given explicitly, the order is checked even with a fixed MATI (no model, no protocol).
     rr_order = loop_cfg.rr_order if loop_cfg.rr_order is not None else \
         (loop_cfg.nodes if is_rr else None)
+    # The checks of issue 10 and 13: from the certificate (plan) and the loop config.
+    checks = {
+        'persistent_n': getattr(plan, 'persistent_n', None),
+        'h_min_ns': _seconds_to_ns(getattr(plan, 'h_min_s', None)),
+        'mad_ns': _seconds_to_ns(getattr(plan, 'mad_s', None)),
+        'max_delay_ns': _seconds_to_ns(loop_cfg.max_delay_s),
+        'stamp_tolerance_ns': _seconds_to_ns(loop_cfg.stamp_tolerance_s),
+    }
+    supported = {field.name for field in fields(MonitorSettings)}
+    for key, value in checks.items():
+        if value is not None and key not in supported:
+            # Never drop a configured check silently.
+            raise ConfigError(f'loop {loop_cfg.name}: {key} is set but this monitor core '
+                              'does not check it')
     settings = MonitorSettings(
         mati_ns=mati_ns, warn_ratio=loop_cfg.warn_ratio, error_hold_ns=error_hold_ns,
         reorder_window_ns=round(loop_cfg.reorder_window_s * NS_PER_S),
-        reset_threshold_ns=reset_threshold_ns, rr_order=rr_order)
+        reset_threshold_ns=reset_threshold_ns, rr_order=rr_order,
+        **{key: value for key, value in checks.items() if key in supported})
     channels = [ChannelSpec(chan.topic, chan.node) for chan in loop_cfg.channels]
     return LoopMonitor(loop_cfg.name, channels, settings)

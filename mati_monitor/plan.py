@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 from mati_monitor.certify import Verified, load_model, load_or_certify, require
 from mati_monitor.errors import ConfigError
-from mati_monitor.loops import LoopConfig
+from mati_monitor.loops import LoopConfig, check_nodes
 from mati_monitor.units import NS_PER_S
 
 __all__ = ['LoopPlan', 'plan_loop', 'mati_to_ns']
@@ -105,6 +105,7 @@ def plan_loop(loop: LoopConfig, use_cache: bool = True,
                 'certified here)')
         return plan
     model = load_model(loop.model_path)
+    check_nodes(loop, model.protocol.nodes)  # issue 10 §6: the node and replay alike
     delta = loop.delta if loop.delta is not None else model.deltas[0]
     cert, origin = load_or_certify(model, (delta,), use_cache=use_cache)
     result = require(cert, delta)

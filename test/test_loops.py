@@ -315,3 +315,67 @@ def test_monitor_for_other_protocols_skip_the_order_check(tmp_path):
     assert monitor_for(loop, 100_000_000, ' RR ').settings.rr_order == (0, 1)
     with pytest.raises(ConfigError, match='mati_ns'):
         monitor_for(loop, 0)
+
+
+# --------------------------------------------------------------------------------------------
+# Issue 10 §6: channels and model nodes must match; issue 10/13 config keys
+
+
+def _node_config(cfg_dir, nodes):
+    chans = ''.join(f'      - {{topic: /plant/x{i + 1}, node: {node}}}\n'
+                    for i, node in enumerate(nodes))
+    return _write(cfg_dir, 'loops:\n  - name: lp\n    model: example2_tod.yaml\n'
+                  f'    delta: 0.1\n    channels:\n{chans}')
+
+
+def test_check_nodes_refuses_a_channel_outside_the_model(cfg_dir):
+    from mati_monitor.loops import check_nodes
+    from mati_monitor.plan import plan_loop
+
+    (loop,) = load_loops(_node_config(cfg_dir, [0, 2]))
+    with pytest.raises(ConfigError) as info:
+        check_nodes(loop, 2)
+    assert str(info.value) == ('loop lp: channel /plant/x2 has node 2, but the model has 2 '
+                               'node(s) (0..1)')
+    # plan_loop, which the node and replay both call, runs the same check.
+    with pytest.raises(ConfigError, match='channel /plant/x2 has node 2'):
+        plan_loop(loop)
+
+
+def test_check_nodes_refuses_a_model_node_without_channel(cfg_dir):
+    from mati_monitor.loops import check_nodes
+    from mati_monitor.plan import plan_loop
+
+    (loop,) = load_loops(_node_config(cfg_dir, [1, 1]))
+    with pytest.raises(ConfigError) as info:
+        check_nodes(loop, 2)
+    assert '\n' not in str(info.value)
+    assert str(info.value).startswith('loop lp: node 0 of the model has no channel')
+    with pytest.raises(ConfigError, match='node 0 of the model has no channel'):
+        plan_loop(loop)
+    (good,) = load_loops(_node_config(cfg_dir, [1, 0]))
+    check_nodes(good, 2)  # every node has a channel, every channel a node: accepted
+
+
+def test_delay_and_tolerance_keys(tmp_path):
+    text = ('loops:\n  - name: lp\n    mati: 0.1\n    max_delay_s: 0.005\n'
+            '    stamp_tolerance_s: 0.02\n    channels:\n      - {topic: /a, node: 0}\n')
+    (loop,) = load_loops(_write(tmp_path, text))
+    assert (loop.max_delay_s, loop.stamp_tolerance_s) == (0.005, 0.02)
+    (plain,) = load_loops(_write(tmp_path, text.replace('    max_delay_s: 0.005\n', '')
+                                 .replace('    stamp_tolerance_s: 0.02\n', ''), 'b.yaml'))
+    assert (plain.max_delay_s, plain.stamp_tolerance_s) == (None, None)
+    for bad in ('0', '-1', 'fast', '.nan'):
+        with pytest.raises(ConfigError, match='max_delay_s'):
+            load_loops(_write(tmp_path, text.replace('0.005', bad), 'c.yaml'))
+
+
+def test_select_loops():
+    from mati_monitor.loops import select_loops
+
+    loops = [LoopConfig(name, None, None, 0.1, 0.8, (ChannelConfig('/a', None, 0),))
+             for name in ('a', 'b', 'c')]
+    assert [loop.name for loop in select_loops(loops, ['c', 'a'])] == ['a', 'c']
+    assert select_loops(loops, None) == tuple(loops)
+    with pytest.raises(ConfigError, match=r'no loop x \(the loops are a, b, c\)'):
+        select_loops(loops, ['x'])
