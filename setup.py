@@ -32,8 +32,8 @@ setup(
     ],
     extras_require={
         'test': ['pytest>=8', 'hypothesis>=6', 'rosbags>=0.10', 'ruff>=0.5'],
-        # mati fleet --engine ray (a local Ray instance or a cluster)
-        'fleet': ['ray>=2.9'],
+        # mati fleet --engine ray: a local Ray instance, a cluster, Ray Client (ray://)
+        'fleet': ['ray[client]>=2.9'],
     },
     zip_safe=True,
     maintainer='mati_monitor developers',

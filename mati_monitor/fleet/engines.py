@@ -19,6 +19,7 @@ import logging
 import multiprocessing
 import os
 import signal
+import warnings
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
@@ -144,7 +145,7 @@ def _import_ray():
         import ray
     except ImportError:
         raise ConfigError("--engine ray needs Ray: pip install -e '.[fleet]' (or pip install "
-                          "'ray>=2.9')") from None
+                          "'ray[client]>=2.9')") from None
     return ray
 
 
@@ -158,12 +159,16 @@ def _run_ray(bags: Sequence[FleetBag], context: FleetContext, jobs: int,
     started = False
     if not ray.is_initialized():
         try:
-            if address:
-                ray.init(address=address, log_to_driver=False, logging_level=logging.WARNING)
-            else:
-                ray.init(num_cpus=jobs, include_dashboard=False, log_to_driver=False,
-                         object_store_memory=RAY_OBJECT_STORE_BYTES,
-                         logging_level=logging.WARNING)
+            with warnings.catch_warnings():
+                # Ray warns (a Ray Client timeout, say) before it raises: the error says it.
+                warnings.simplefilter('ignore', UserWarning)
+                if address:
+                    ray.init(address=address, log_to_driver=False,
+                             logging_level=logging.WARNING)
+                else:
+                    ray.init(num_cpus=jobs, include_dashboard=False, log_to_driver=False,
+                             object_store_memory=RAY_OBJECT_STORE_BYTES,
+                             logging_level=logging.WARNING)
         except (ConnectionError, RuntimeError, ValueError, TimeoutError) as exc:
             where = f'the Ray cluster at {address}' if address else 'a local Ray instance'
             raise ConfigError(f'cannot start or reach {where}: '
