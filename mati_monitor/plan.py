@@ -4,6 +4,11 @@
 either the loop's fixed ``mati`` or the certified, checked MATI of its model for the chosen
 delta (from the certificate cache when the model digest matches, else computed). The node
 and ``mati replay`` both call it, so that live and offline verdicts use the same number.
+
+For a loop with l >= 2 nodes the plan also holds the certified MATI of the same loop under
+the protocol ``{persistent: N}`` for N = l .. l + 3 (:attr:`LoopPlan.mati_by_n`, cached like
+the loop's own certificate), so that the monitor can state the MATI certified for the
+persistence it actually observes (:func:`mati_for_observed_n`).
 """
 
 import math
@@ -11,11 +16,16 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from mati_monitor.certify import Verified, load_model, load_or_certify, require
-from mati_monitor.errors import ConfigError
+from mati_monitor.certify.model import Model, with_protocol
+from mati_monitor.certify.protocol import persistent
+from mati_monitor.errors import CertificationError, ConfigError
 from mati_monitor.loops import LoopConfig, check_nodes
 from mati_monitor.units import NS_PER_S
 
-__all__ = ['LoopPlan', 'plan_loop', 'mati_to_ns']
+__all__ = ['LoopPlan', 'plan_loop', 'mati_to_ns', 'mati_for_observed_n', 'PERSISTENCE_SPAN']
+
+#: mati_by_n covers N = l .. l + PERSISTENCE_SPAN.
+PERSISTENCE_SPAN = 3
 
 
 @dataclass(frozen=True)
@@ -34,7 +44,8 @@ class LoopPlan:
         The certified delta (None for a fixed MATI).
     method : str
         ``'fixed'``, or ``'hertneck2021 k=0.893'`` (the improved bound of Corollary 1 / the SOS
-        certificate at that k).
+        certificate at that k); ``'discrete'`` is reserved for the second certificate method
+        (issue 11).
     verified : Verified
         ``'exact'``, ``'numeric'``, or ``'fixed'`` for a configured MATI.
     protocol : str or None
@@ -45,6 +56,22 @@ class LoopPlan:
         The baseline (k = 0) MATI, for comparison.
     origin : str
         ``'config'``, ``'cache'`` or ``'computed'``.
+    protocol_checked : bool
+        Whether the monitor can check the certificate's protocol assumption on the topics
+        (:attr:`mati_monitor.certify.protocol.Protocol.checked`): True for RR, persistent N
+        and sampled data; False for TOD (a passive monitor cannot see which node has the
+        largest error), a custom protocol and a fixed MATI (whatever it assumes is unknown).
+    persistent_n : int or None
+        N of a ``{persistent: N}`` model (the monitor then checks it); None otherwise.
+    mati_by_n : tuple of (int, float)
+        Certified MATI in seconds of the same loop under ``{persistent: N}`` at the plan's
+        delta, for N = l .. l + 3 (ascending; an N without a certificate is left out); empty
+        for a fixed MATI or a single node.
+    h_min_s, mad_s : float or None
+        Shortest allowed interval and maximum allowable delay of a certificate that has them
+        (the discrete method); None for this method.
+    max_delay_s, stamp_tolerance_s : float or None
+        Copied from the loop config (the monitor's delay limit and bad-stamp tolerance).
     """
 
     config: LoopConfig
@@ -59,6 +86,50 @@ class LoopPlan:
     k: float | None = None
     baseline_mati_s: float | None = None
     origin: str = 'config'
+    protocol_checked: bool = False
+    persistent_n: int | None = None
+    mati_by_n: tuple[tuple[int, float], ...] = ()
+    h_min_s: float | None = None
+    mad_s: float | None = None
+    max_delay_s: float | None = None
+    stamp_tolerance_s: float | None = None
+
+
+def mati_for_observed_n(plan: LoopPlan, n: int | None) -> float | None:
+    """The certified MATI (seconds) for an observed persistence ``n``.
+
+    A schedule that is n-persistent with n < l (simultaneous messages merged into one
+    transmission) is also l-persistent, so it gets the value for N = l. None when ``n`` is
+    None, above the cached range, or its N had no certificate.
+    """
+    if n is None or not plan.mati_by_n:
+        return None
+    n = max(n, plan.mati_by_n[0][0])
+    return next((mati for big_n, mati in plan.mati_by_n if big_n == n), None)
+
+
+def _mati_by_n(model: Model, delta: float, own_mati_s: float, use_cache: bool,
+               log: Callable[[str], None] | None) -> tuple[tuple[int, float], ...]:
+    l_nodes = len(model.nodes)
+    if l_nodes < 2:
+        return ()
+    out = []
+    for n in range(l_nodes, l_nodes + PERSISTENCE_SPAN + 1):
+        proto = persistent(n, l_nodes)
+        own = model.protocol
+        if (own.lam, own.M_W, own.alpha_W) == (proto.lam, proto.M_W, proto.alpha_W):
+            # The same constants (RR for N = l, or the model's own persistent N): the same
+            # certificate.
+            out.append((n, own_mati_s))
+            continue
+        try:
+            cert, _ = load_or_certify(with_protocol(model, proto), (delta,),
+                                      use_cache=use_cache)
+            out.append((n, require(cert, delta).improved.mati_s))
+        except CertificationError as exc:
+            if log:
+                log(f'persistence N={n}: no MATI certified ({exc})')
+    return tuple(out)
 
 
 def mati_to_ns(mati_s: float, strict: bool = False) -> int:
@@ -99,7 +170,8 @@ def plan_loop(loop: LoopConfig, use_cache: bool = True,
     if loop.mati_s is not None:
         plan = LoopPlan(config=loop, mati_ns=mati_to_ns(loop.mati_s), mati_s=loop.mati_s,
                         delta=None, method='fixed', verified=Verified.FIXED,
-                        protocol=None)
+                        protocol=None, max_delay_s=loop.max_delay_s,
+                        stamp_tolerance_s=loop.stamp_tolerance_s)
         if log:
             log(f'loop {loop.name}: fixed MATI {loop.mati_s:g} s from the config (not '
                 'certified here)')
@@ -115,9 +187,18 @@ def plan_loop(loop: LoopConfig, use_cache: bool = True,
                     delta=delta, method=f'hertneck2021 k={best.k:.4g}', verified=best.verified,
                     protocol=model.protocol.name, gamma=best.gamma, L=best.L, k=best.k,
                     baseline_mati_s=None if result.baseline is None or not result.baseline.ok
-                    else result.baseline.mati_s, origin=origin)
+                    else result.baseline.mati_s, origin=origin,
+                    protocol_checked=model.protocol.checked, persistent_n=model.protocol.N,
+                    mati_by_n=_mati_by_n(model, delta, best.mati_s, use_cache, log),
+                    max_delay_s=loop.max_delay_s, stamp_tolerance_s=loop.stamp_tolerance_s)
     if log:
         log(f'loop {loop.name}: MATI {best.mati_s:.6g} s (delta={delta:g}, k={best.k:.4g}, '
             f'gamma={best.gamma:.6g}, L={best.L:.6g}, protocol {model.protocol.name}, '
             f'verified {best.verified}; certificate {origin})')
+        if not plan.protocol_checked:
+            log(f'loop {loop.name}: protocol {model.protocol.name}: assumed, not observable '
+                'by a passive monitor')
+        if plan.mati_by_n:
+            log(f'loop {loop.name}: MATI for persistence ' + ', '.join(
+                f'N={n}: {mati:.6g} s' for n, mati in plan.mati_by_n))
     return plan

@@ -87,9 +87,10 @@ def time_scale(ncs: LinearNCS) -> float:
 
 
 def _m_w2_exact(protocol: Protocol) -> Fraction:
-    # RR has M_W = sqrt(l): its square is exact. Otherwise the number as written.
-    if protocol.name == 'RR':
-        return Fraction(protocol.nodes)
+    # RR and persistent N have M_W = sqrt(l), sqrt(N): their squares are exact integers.
+    # Otherwise the number as written.
+    if protocol.M_W2_exact is not None:
+        return protocol.M_W2_exact
     return Fraction(repr(protocol.M_W)) ** 2
 
 

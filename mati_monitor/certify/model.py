@@ -35,7 +35,7 @@ as the decimal written in the file) for the exact proof of :mod:`mati_monitor.ce
 
 import hashlib
 import json
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from fractions import Fraction
 from pathlib import Path
 from typing import Any
@@ -47,7 +47,7 @@ from mati_monitor.errors import ModelError, finite_number, shown
 from mati_monitor.yamlfile import read_yaml
 
 __all__ = ['LinearNCS', 'Model', 'load_model', 'parse_model', 'ncs_from_plant_controller',
-           'NETWORKED_CHOICES']
+           'with_protocol', 'NETWORKED_CHOICES']
 
 NETWORKED_CHOICES = ('outputs', 'inputs', 'both')
 
@@ -381,6 +381,32 @@ def _digest(content: dict) -> str:
     return hashlib.sha256(text.encode()).hexdigest()
 
 
+def _model_digest(kind: str, loop: Any, nodes: tuple[tuple[int, ...], ...],
+                  protocol: Protocol) -> str:
+    content: dict = ({'polynomial': loop.canonical()} if kind == 'polynomial'
+                     else {'ncs': loop.exact})
+    content['nodes'] = nodes
+    content['protocol'] = protocol.as_dict()
+    return _digest(content)
+
+
+def with_protocol(model: Model, protocol: Protocol) -> Model:
+    """The same loop and nodes under another protocol (its own digest, so its own cache).
+
+    The plan uses it for the persistent-N variants of a loop (``LoopPlan.mati_by_n``).
+
+    Raises
+    ------
+    ValueError
+        If ``protocol`` is for another number of nodes.
+    """
+    if protocol.nodes != len(model.nodes):
+        raise ValueError(f'protocol for {protocol.nodes} node(s), the model has '
+                         f'{len(model.nodes)}')
+    return replace(model, protocol=protocol,
+                   digest=_model_digest(model.kind, model.loop, model.nodes, protocol))
+
+
 def parse_model(data: Any, source: str = 'model', default_name: str = 'model') -> Model:
     """Validate a model document (the result of ``yaml.safe_load``) and build the loop.
 
@@ -427,7 +453,6 @@ def parse_model(data: Any, source: str = 'model', default_name: str = 'model') -
         loop = parse_polynomial_section(data['polynomial'], where)
         n_e = len(loop.errors)
         kind = 'polynomial'
-        content: dict = {'polynomial': loop.canonical()}
     else:
         if forms[0] == 'plant':
             if 'controller' not in data:
@@ -442,7 +467,6 @@ def parse_model(data: Any, source: str = 'model', default_name: str = 'model') -
         _check_hurwitz(loop, where)
         n_e = loop.n_e
         kind = 'linear'
-        content = {'ncs': loop.exact}
     if 'nodes' not in network:
         raise ModelError(f'{where}: network.nodes is missing (an integer or a partition)')
     nodes = _nodes(network['nodes'], n_e, where)
@@ -450,11 +474,9 @@ def parse_model(data: Any, source: str = 'model', default_name: str = 'model') -
         protocol = make_protocol(network['protocol'], len(nodes))
     except ModelError as exc:
         raise ModelError(f'{where}: {exc}') from None
-    content['nodes'] = nodes
-    content['protocol'] = protocol.as_dict()
     return Model(name=name, kind=kind, loop=loop, nodes=nodes, protocol=protocol,
                  deltas=deltas, networked=networked, plant=plant_data, source=source,
-                 digest=_digest(content))
+                 digest=_model_digest(kind, loop, nodes, protocol))
 
 
 def load_model(path: str | Path) -> Model:

@@ -15,13 +15,29 @@ References
 
 import math
 from dataclasses import dataclass
+from fractions import Fraction
 from typing import Any
 
 from mati_monitor.errors import ModelError, finite_number, shown
 
-__all__ = ['Protocol', 'make_protocol', 'PROTOCOL_NAMES']
+__all__ = ['Protocol', 'make_protocol', 'persistent', 'lambda_upper', 'PROTOCOL_NAMES']
 
-PROTOCOL_NAMES = ('TOD', 'RR', 'sampled-data')
+PROTOCOL_NAMES = ('TOD', 'RR', 'persistent', 'sampled-data')
+
+
+def lambda_upper(n: int) -> float:
+    r"""The smallest double :math:`\ge \sqrt{(n-1)/n}`, decided exactly.
+
+    :math:`\tau` of eq. ``eq_bound`` decreases in :math:`\lambda`, so a :math:`\lambda` rounded
+    below its true value would round the MATI up. ``math.sqrt((n - 1) / n)`` is below the
+    true value for n = 4, 5, 7, 8, ...: the float is raised by ulps until its exact square
+    is at least :math:`(n-1)/n`.
+    """
+    target = Fraction(n - 1, n)
+    lam = math.sqrt((n - 1) / n)
+    while Fraction(lam) ** 2 < target:
+        lam = math.nextafter(lam, 1.0)
+    return lam
 
 
 @dataclass(frozen=True)
@@ -31,16 +47,23 @@ class Protocol:
     Attributes
     ----------
     name : str
-        ``'TOD'``, ``'RR'``, ``'sampled-data'`` or ``'custom'``.
+        ``'TOD'``, ``'RR'``, ``'persistent'``, ``'sampled-data'`` or ``'custom'``.
     nodes : int
         Number of nodes :math:`l` the networked vector is split into.
     lam : float
+        (rounded up to a double: see :func:`lambda_upper`)
         :math:`\lambda \in [0, 1)` of eq. ``eq_w_jump``; 0 means sampled data, for which the
         bound ``eq_bound_sd`` applies and is strict.
     M_W : float
         Bound on :math:`\|\partial W / \partial e\|`.
     alpha_W : float
         :math:`\underline{\tilde\alpha}_W` with :math:`W \ge \underline{\tilde\alpha}_W \|e\|`.
+    N : int or None
+        For ``'persistent'``: every node transmits at least once in any N consecutive
+        transmissions of the loop (N >= nodes); None otherwise.
+    M_W2_exact : Fraction or None
+        :math:`M_W^2` as an exact number when it is one the float cannot hold (RR: l,
+        persistent: N); None means the float ``M_W`` as written.
     """
 
     name: str
@@ -48,6 +71,18 @@ class Protocol:
     lam: float
     M_W: float
     alpha_W: float
+    N: int | None = None
+    M_W2_exact: Fraction | None = None
+
+    @property
+    def checked(self) -> bool:
+        """Whether a passive monitor can check the protocol's assumption on the topics.
+
+        RR (the cyclic order), persistent N (every node within N) and sampled data (one
+        node) can be seen in the stamps; TOD cannot (which node has the largest error is
+        not visible on the topics), nor can the constants of a custom protocol.
+        """
+        return self.name in ('RR', 'persistent', 'sampled-data')
 
     @property
     def sampled_data(self) -> bool:
@@ -56,8 +91,31 @@ class Protocol:
 
     def as_dict(self) -> dict[str, Any]:
         """Return the JSON form used in certificates and ``--json`` output."""
-        return {'name': self.name, 'nodes': self.nodes, 'lambda': self.lam,
-                'M_W': self.M_W, 'alpha_W': self.alpha_W}
+        out = {'name': self.name, 'nodes': self.nodes, 'lambda': self.lam,
+               'M_W': self.M_W, 'alpha_W': self.alpha_W}
+        if self.N is not None:
+            out['N'] = self.N
+        return out
+
+
+def persistent(n: int, nodes: int) -> Protocol:
+    r"""The protocol ``{persistent: N}`` for ``nodes`` nodes (README, "Persistent N").
+
+    With :math:`c_i` the loop transmissions since node i last sent and
+    :math:`W^2 = \sum_i (N - c_i)|e_i|^2`: :math:`\lambda = \sqrt{(N-1)/N}`,
+    :math:`M_W = \sqrt N`, :math:`\underline\alpha_W = 1` (RR is N = l).
+
+    Raises
+    ------
+    ModelError
+        If N is not an integer >= nodes.
+    """
+    if isinstance(n, bool) or not isinstance(n, int) or n < nodes:
+        raise ModelError(f'protocol persistent N must be an integer >= the number of nodes '
+                         f'({nodes}), found {shown(n)}: every node must get a turn within N '
+                         'transmissions')
+    return Protocol('persistent', nodes, lambda_upper(n), math.sqrt(n), 1.0, N=n,
+                    M_W2_exact=Fraction(n))
 
 
 def _positive(value: Any, what: str) -> float:
@@ -73,7 +131,8 @@ def make_protocol(spec: Any, nodes: int) -> Protocol:
     Parameters
     ----------
     spec : str or dict
-        ``'TOD'``, ``'RR'``, ``'sampled-data'`` (case-insensitive), or a mapping
+        ``'TOD'``, ``'RR'``, ``'sampled-data'`` (case-insensitive: ``rr`` is RR; also
+        ``round-robin``, ``sd``), ``{persistent: N}``, or a mapping
         ``{lambda: .., M_W: .., alpha_W: ..}`` for a custom protocol.
     nodes : int
         Number of nodes :math:`l \ge 1`.
@@ -83,7 +142,8 @@ def make_protocol(spec: Any, nodes: int) -> Protocol:
     Protocol
         TOD: :math:`\lambda = \sqrt{(l-1)/l}`, :math:`M_W = 1`; RR: the same
         :math:`\lambda`, :math:`M_W = \sqrt{l}`; both with :math:`\underline{\alpha}_W = 1`
-        ([2]_, Section V). Sampled data: :math:`\lambda = 0`, :math:`M_W = 1`.
+        ([2]_, Section V). Persistent N: :func:`persistent`. Sampled data:
+        :math:`\lambda = 0`, :math:`M_W = 1`. Every :math:`\lambda` is rounded up.
 
     Raises
     ------
@@ -92,6 +152,11 @@ def make_protocol(spec: Any, nodes: int) -> Protocol:
     """
     if isinstance(nodes, bool) or not isinstance(nodes, int) or nodes < 1:
         raise ModelError(f'the number of nodes must be an integer >= 1, found {shown(nodes)}')
+    if isinstance(spec, dict) and 'persistent' in spec:
+        if len(spec) != 1:
+            raise ModelError('protocol {persistent: N} takes no other key, found '
+                             f'{", ".join(sorted(str(k) for k in spec))}')
+        return persistent(spec['persistent'], nodes)
     if isinstance(spec, dict):
         unknown = sorted(str(key) for key in set(spec) - {'lambda', 'M_W', 'alpha_W'})
         if unknown:
@@ -111,18 +176,18 @@ def make_protocol(spec: Any, nodes: int) -> Protocol:
                              'has both bounds (W(0) = 0 and |dW/de| <= M_W give W <= M_W |e|)')
         return Protocol('custom', nodes, lam, m_w, alpha_w)
     if not isinstance(spec, str):
-        raise ModelError(f'unknown protocol {shown(spec)}: expected TOD, RR, sampled-data or a '
-                         'mapping {lambda, M_W, alpha_W}')
+        raise ModelError(f'unknown protocol {shown(spec)}: expected TOD, RR, sampled-data, '
+                         '{persistent: N} or a mapping {lambda, M_W, alpha_W}')
     key = spec.strip().lower().replace('_', '-')
-    lam = math.sqrt((nodes - 1) / nodes)
+    lam = lambda_upper(nodes)
     if key == 'tod':
         return Protocol('TOD', nodes, lam, 1.0, 1.0)
     if key in ('rr', 'round-robin'):
-        return Protocol('RR', nodes, lam, math.sqrt(nodes), 1.0)
+        return Protocol('RR', nodes, lam, math.sqrt(nodes), 1.0, M_W2_exact=Fraction(nodes))
     if key in ('sampled-data', 'sd', 'sampled'):
         if nodes != 1:
             raise ModelError(f'protocol sampled-data needs exactly one node, found {nodes}: '
                              'with several nodes use TOD or RR')
         return Protocol('sampled-data', 1, 0.0, 1.0, 1.0)
-    raise ModelError(f'unknown protocol {shown(spec)}: expected TOD, RR, sampled-data or a '
-                     'mapping {lambda, M_W, alpha_W}')
+    raise ModelError(f'unknown protocol {shown(spec)}: expected TOD, RR, sampled-data, '
+                     '{persistent: N} or a mapping {lambda, M_W, alpha_W}')
