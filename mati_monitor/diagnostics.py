@@ -2,17 +2,18 @@
 
 The node turns a :class:`StatusReport` into a ``diagnostic_msgs/msg/DiagnosticStatus``; the
 keys are stable, snake_case and numeric where they can be, so that PlotJuggler can plot them
-and rqt_robot_monitor / Foxglove show them as they are.
+and rqt_robot_monitor / Foxglove show them as they are. :func:`status_notes` builds the notes
+the node appends to a loop's message (a channel that cannot deliver, recording disabled).
 """
 
 from collections.abc import Mapping
 from dataclasses import dataclass
 
-from mati_monitor.monitor.core import LoopStatus
+from mati_monitor.monitor import LoopStatus
 from mati_monitor.plan import LoopPlan
 from mati_monitor.units import NS_PER_S
 
-__all__ = ['StatusReport', 'status_report', 'STATUS_PREFIX']
+__all__ = ['StatusReport', 'status_report', 'status_notes', 'STATUS_PREFIX']
 
 STATUS_PREFIX = 'mati_monitor: '
 
@@ -39,7 +40,7 @@ def status_report(status: LoopStatus, plan: LoopPlan, note: str | None = None,
     Parameters
     ----------
     status : LoopStatus
-        From :meth:`mati_monitor.monitor.core.LoopMonitor.status`.
+        From :meth:`mati_monitor.monitor.LoopMonitor.status`.
     plan : LoopPlan
         The loop's MATI and its provenance.
     note : str, optional
@@ -81,3 +82,54 @@ def status_report(status: LoopStatus, plan: LoopPlan, note: str | None = None,
     message = status.message if note is None else f'{status.message}; {note}'
     return StatusReport(level=int(status.level), name=STATUS_PREFIX + status.name,
                         message=message, hardware_id=status.name, values=tuple(values))
+
+
+def status_notes(status: LoopStatus, *, pending: Mapping[int, str] | None = None,
+                 failed: Mapping[int, str] | None = None,
+                 publishers: Mapping[int, int] | None = None, malformed: int = 0,
+                 recording_error: str | None = None) -> tuple[str, ...]:
+    """The notes of a loop's status message, in the order they are shown.
+
+    Parameters
+    ----------
+    status : LoopStatus
+        The loop's snapshot; its channels are the configured topics, in order.
+    pending : mapping of int to str, optional
+        Channel index to topic whose message type is still awaited from the graph.
+    failed : mapping of int to str, optional
+        Channel index to why it is not monitored (e.g. a type without a header).
+    publishers : mapping of int to int, optional
+        Per subscribed channel, the publishers its subscription has matched.
+    malformed : int, optional
+        Messages skipped because their header stamp could not be read.
+    recording_error : str, optional
+        Why the loop's evidence recording stopped.
+
+    Returns
+    -------
+    tuple of str
+        Empty when there is nothing to add; the node joins them with ``'; '``.
+    """
+    pending = pending or {}
+    failed = failed or {}
+    publishers = publishers or {}
+    notes = []
+    if pending:
+        notes.append('waiting for the type of ' + ', '.join(pending.values()))
+    notes.extend(f'channel {status.channels[index].name}: {reason}'
+                 for index, reason in failed.items())
+    if status.transmissions:
+        # A channel that stays silent while the others transmit: a wrong topic name, a QoS
+        # mismatch or a dead node. Matched on the monitor's side: a publisher may see the
+        # monitor before the monitor sees it, and a best-effort subscription drops what
+        # comes from an unmatched writer.
+        silent = [chan.name + ('' if publishers.get(index) else ' (no publisher)')
+                  for index, chan in enumerate(status.channels)
+                  if chan.messages == 0 and index not in pending and index not in failed]
+        if silent:
+            notes.append('no message yet on ' + ', '.join(silent))
+    if malformed:
+        notes.append(f'{malformed} malformed message(s) skipped')
+    if recording_error:
+        notes.append(f'recording disabled: {recording_error}')
+    return tuple(notes)

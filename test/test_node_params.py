@@ -1,5 +1,6 @@
 """Parameters of the mati_monitor node: checked at once, before certification."""
 
+import json
 import subprocess
 import sys
 import time
@@ -65,6 +66,15 @@ def test_readme_defaults_and_integer_numbers_are_accepted(tmp_path):
     assert len(warnings) == 1 and 'staus_period' in warnings[0], out
 
 
+def _set_at_runtime(env, name, value) -> dict:
+    """Set ``name`` through the node's real parameter service, from another process (the
+    ``ros2 param set`` path); return the service's verdict and the value read back."""
+    done = subprocess.run([sys.executable, '-c', _SET, name, json.dumps(value)], env=env,
+                          capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0, done.stdout + done.stderr
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
 def test_status_period_set_at_runtime_takes_effect(tmp_path):
     domain = next_domain_id()
     proc = start_node(_config(tmp_path), domain, tmp_path / 'cache', record='off',
@@ -73,12 +83,11 @@ def test_status_period_set_at_runtime_takes_effect(tmp_path):
     try:
         probe.wait_subscribed()
         env = node_env(domain, tmp_path / 'cache')
-        bad = subprocess.run([sys.executable, '-c', _SET, 'string'], env=env,
-                             capture_output=True, text=True, timeout=60)
-        assert bad.stdout.strip() == 'False', bad.stdout + bad.stderr
-        done = subprocess.run([sys.executable, '-c', _SET, '1'], env=env,
-                              capture_output=True, text=True, timeout=60)
-        assert done.stdout.strip() == 'True', done.stdout + done.stderr
+        bad = _set_at_runtime(env, 'status_period', 'string')
+        assert bad['successful'] is False and bad['value'] == 5, bad
+        assert 'status_period must be a finite number' in bad['reason'], bad
+        done = _set_at_runtime(env, 'status_period', 1)
+        assert done['successful'] is True and done['value'] == 1, done
         start = time.time()
         time.sleep(2.2)
         with probe._lock:
@@ -91,19 +100,56 @@ def test_status_period_set_at_runtime_takes_effect(tmp_path):
     assert proc.returncode == 0, out
 
 
+def test_split_bytes_is_read_only_and_refused_at_runtime(tmp_path):
+    # `ros2 param set /mati_monitor split_bytes 1000` used to report success and change
+    # nothing: the split size of the evidence files is fixed at start, like the other
+    # recording parameters, so the change is refused and the value stays.
+    domain = next_domain_id()
+    proc = start_node(_config(tmp_path), domain, tmp_path / 'cache', record='all',
+                      log_dir=tmp_path / 'evidence', split_bytes=5_000_000)
+    probe = Probe(domain, TOPICS)
+    try:
+        probe.wait_subscribed()
+        env = node_env(domain, tmp_path / 'cache')
+        refused = _set_at_runtime(env, 'split_bytes', 1000)
+        assert refused['successful'] is False, refused
+        assert 'read-only' in refused['reason'] and 'split_bytes' in refused['reason'], refused
+        assert refused['value'] == 5_000_000, refused
+        # Refused by rclpy from the descriptor, which says why.
+        assert refused['read_only'] is True and 'new file' in refused['description'], refused
+        # status_period stays settable: the refusal is per parameter, not a blanket one.
+        assert _set_at_runtime(env, 'status_period', 0.5)['successful'] is True
+    finally:
+        probe.close()
+    out = stop_node(proc)
+    assert proc.returncode == 0, out
+
+
 _SET = """
+import json
 import sys
 import rclpy
-from rcl_interfaces.srv import SetParameters
-from rclpy.parameter import Parameter
+from rcl_interfaces.srv import DescribeParameters, GetParameters, SetParameters
+from rclpy.parameter import Parameter, parameter_value_to_python
 rclpy.init()
 node = rclpy.create_node('setter')
-client = node.create_client(SetParameters, '/mati_monitor/set_parameters')
-assert client.wait_for_service(timeout_sec=20)
-value = int(sys.argv[1]) if sys.argv[1].isdigit() else sys.argv[1]
-request = SetParameters.Request(
-    parameters=[Parameter('status_period', value=value).to_parameter_msg()])
-future = client.call_async(request)
-rclpy.spin_until_future_complete(node, future, timeout_sec=20)
-print(future.result().results[0].successful)
+
+
+def call(srv, name, request):
+    client = node.create_client(srv, '/mati_monitor/' + name)
+    assert client.wait_for_service(timeout_sec=20)
+    future = client.call_async(request)
+    rclpy.spin_until_future_complete(node, future, timeout_sec=20)
+    return future.result()
+
+
+name, value = sys.argv[1], json.loads(sys.argv[2])
+result = call(SetParameters, 'set_parameters', SetParameters.Request(
+    parameters=[Parameter(name, value=value).to_parameter_msg()])).results[0]
+after = call(GetParameters, 'get_parameters', GetParameters.Request(names=[name])).values[0]
+described = call(DescribeParameters, 'describe_parameters',
+                 DescribeParameters.Request(names=[name])).descriptors[0]
+print(json.dumps({'successful': result.successful, 'reason': result.reason,
+                  'value': parameter_value_to_python(after), 'read_only': described.read_only,
+                  'description': described.description}))
 """
