@@ -293,6 +293,7 @@ def test_rr_order_sets_the_turn_and_is_validated(tmp_path):
         for i, index in enumerate([2, 0, 1, 2, 0, 1, 0]):   # the last: 2 was due
             stamp = NS_PER_S + i * 1_000_000
             events += mon.observe(stamp, index, stamp)
+        events += mon.flush()  # a transmission's order is checked when it is closed
         assert [(e.node, e.expected_node) for e in events if isinstance(e, OrderError)] \
             == [(0, 2)]
     with pytest.raises(ConfigError, match='rr_order is given, but the protocol of its model '

@@ -34,6 +34,8 @@ T0 = 1_000 * NS_PER_S      # stamps near 1000 s
 
 def _monitor(channels=1, **kwargs) -> LoopMonitor:
     kwargs.setdefault('mati_ns', MATI)
+    # The rule tests measure from the first message; the start-up wait has its own tests.
+    kwargs.setdefault('start_when_all_channels', False)
     specs = [ChannelSpec(f'/ch{i}', i) for i in range(channels)]
     return LoopMonitor('loop', specs, MonitorSettings(**kwargs))
 
@@ -440,7 +442,8 @@ def test_reset_drops_an_expired_latch():
 def test_reset_flushes_the_buffer_first():
     mon = _monitor(reorder_window_ns=NS_PER_S)
     _feed(mon, [T0, T0 + 10 * MS, T0 + 20 * MS])
-    events = mon.observe(5 * NS_PER_S, 0, T0 + 30 * MS)
+    # The stamps and the receive clock jump back together: a reset, not a stale stamp.
+    events = mon.observe(5 * NS_PER_S, 0, 5 * NS_PER_S)
     assert _kinds(events) == ['TimeReset']
     status = mon.status(5 * NS_PER_S)
     assert status.transmissions == 3 and status.max_interval_ns == 10 * MS
@@ -468,21 +471,28 @@ def test_round_robin_order_error_is_a_latched_warn():
     for i, node in enumerate([0, 1, 0, 1]):
         mon.observe(T0 + i * 10 * MS, node, T0 + i * 10 * MS)
     assert mon.status(T0 + 30 * MS).level is Level.OK
-    events = mon.observe(T0 + 40 * MS, 1, T0 + 40 * MS)        # node 1 twice: 0 was due
-    assert LevelChange('loop', Level.OK, Level.WARN, T0 + 40 * MS) in events
-    status = mon.status(T0 + 45 * MS)
-    assert status.level is Level.WARN and status.warnings == 0 and status.order_errors == 1
+    # Node 1 twice: 0 was due. Checked when the transmission is closed (a message with its
+    # stamp from node 0 would still make it {0, 1}), i.e. with the next one.
+    assert mon.observe(T0 + 40 * MS, 1, T0 + 40 * MS) == ()
+    events = mon.observe(T0 + 50 * MS, 0, T0 + 50 * MS)
+    assert events == (OrderError('loop', T0 + 40 * MS, 1, 0, '/ch1'),
+                      LevelChange('loop', Level.OK, Level.WARN, T0 + 50 * MS))
+    status = mon.status(T0 + 55 * MS)
+    assert status.level is Level.WARN and status.order_errors == 1
+    assert status.warnings == 1 and status.warn_intervals == 0   # every WARN event counts
     assert 'round-robin order broken' in status.message and 'node 0 was due' in status.message
-    for i, node in enumerate([0, 1, 0, 1, 0, 1, 0, 1, 0, 1, 0, 1, 0, 1]):
-        stamp = T0 + (50 + 10 * i) * MS
+    for i, node in enumerate([1, 0, 1, 0, 1, 0, 1, 0, 1, 0, 1, 0, 1]):
+        stamp = T0 + (60 + 10 * i) * MS
         mon.observe(stamp, node, stamp)                          # in turn again
     assert mon.status(T0 + 180 * MS).level is Level.OK          # the latch ran out
     assert mon.status(T0 + 180 * MS).order_errors == 1
+    assert mon.status(T0 + 180 * MS).warnings == 1
 
 
 def test_round_robin_shared_stamp_is_one_transmission():
     specs = [ChannelSpec('/x', 0), ChannelSpec('/x_copy', 0), ChannelSpec('/y', 1)]
-    mon = LoopMonitor('rr', specs, MonitorSettings(mati_ns=MATI, rr_order=(0, 1)))
+    mon = LoopMonitor('rr', specs, MonitorSettings(mati_ns=MATI, rr_order=(0, 1),
+                                                   start_when_all_channels=False))
     for i in range(6):
         stamp = T0 + i * 10 * MS
         if i % 2 == 0:
@@ -536,7 +546,8 @@ def test_merged_stats_equal_numpy_on_sorted_stamps(data, mati, ratio):
     stamps, n_channels, window, messages = data
     specs = [ChannelSpec(f'/c{i}', i) for i in range(n_channels)]
     mon = LoopMonitor('p', specs, MonitorSettings(
-        mati_ns=mati, warn_ratio=ratio, reorder_window_ns=window, reset_threshold_ns=10**15))
+        mati_ns=mati, warn_ratio=ratio, reorder_window_ns=window, reset_threshold_ns=10**15,
+        stamp_tolerance_ns=window, start_when_all_channels=False))
     for stamp, chan, recv in messages:
         mon.observe(stamp, chan, recv)
     mon.flush()

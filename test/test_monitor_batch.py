@@ -281,26 +281,32 @@ def test_dense_resets_are_handled_and_exact():
 def test_example_events_and_bad_input():
     mon = LoopMonitor('loop', [ChannelSpec('/a', 0), ChannelSpec('/b', 1)],
                       MonitorSettings(mati_ns=100, warn_ratio=0.8, error_hold_ns=50,
-                                      reset_threshold_ns=500, rr_order=(0, 1)))
+                                      reset_threshold_ns=500, rr_order=(0, 1),
+                                      start_when_all_channels=False))
     stamps = np.array([1000, 1050, 1050, 1140, 1300, 0, 1290, 1350, 1350, 100])
     chans = np.array([0, 1, 0, 0, 1, 0, 0, 1, 1, 0])
     used = np.zeros(stamps.size, dtype=bool)
     events = mon.observe_many(stamps, chans, stamps, used=used)
-    assert events[:8] == (
+    assert events == (
         LevelChange('loop', Level.STALE, Level.OK, 1000),
         WarnInterval('loop', 1140, 1050, 90, 100, 80, '/a', '/b'),
         LevelChange('loop', Level.OK, Level.WARN, 1140),
+        # 1050 on /b and /a is one transmission of nodes {1, 0}: both turns, ending at 0;
+        # so node 0 at 1140 is out of order (found when 1300 closes it).
+        OrderError('loop', 1140, 0, 1, '/a'),
         Violation('interval', 'loop', 1300, 1140, 160, 100, '/b', '/a'),
         LevelChange('loop', Level.WARN, Level.ERROR, 1300),
+        LevelChange('loop', Level.ERROR, Level.OK, 1350),
+        # The reset closes the transmission at 1350 (node 1 again: 0 was due) first.
         OrderError('loop', 1350, 1, 0, '/b'),
-        # The error latch ends at 1350; the order error latches WARN from there.
-        LevelChange('loop', Level.ERROR, Level.WARN, 1350),
-        TimeReset('loop', 100, 1350, 1250, '/a'))
+        TimeReset('loop', 100, 1350, 1250, '/a'),
+        # The order error's latch, moved onto the new time line.
+        LevelChange('loop', Level.OK, Level.WARN, 100))
     assert used.tolist() == [True, True, False, True, True, False, False, True, False, True]
     status = mon.status(100)
     assert (status.transmissions, status.warnings, status.violations, status.zero_stamps,
             status.late, status.duplicates, status.resets, status.order_errors) == \
-        (6, 1, 1, 1, 1, 1, 1, 1)
+        (6, 3, 1, 1, 1, 1, 1, 2)
     assert [chan.messages for chan in status.channels] == [6, 4]
     assert mon.observe_many(np.zeros(0, np.int64), np.zeros(0, np.int64),
                             np.zeros(0, np.int64)) == ()

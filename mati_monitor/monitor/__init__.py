@@ -2,8 +2,11 @@
 
 - :mod:`~mati_monitor.monitor.events`: levels, events, status and snapshot records;
 - :mod:`~mati_monitor.monitor.settings`: :class:`MonitorSettings`, the channels;
-- :mod:`~mati_monitor.monitor.rules`: the classification and latch rules both paths call;
+- :mod:`~mati_monitor.monitor.rules`: the elementwise rules both paths call;
+- :mod:`~mati_monitor.monitor.checks`: the per-event checks (classify, count, latch) both
+  paths call;
 - :mod:`~mati_monitor.monitor.core`: :class:`LoopMonitor` and its per-message path;
+- :mod:`~mati_monitor.monitor.report`: its status and snapshot;
 - :mod:`~mati_monitor.monitor.batch`: its vectorised path (``observe_many``);
 - :mod:`~mati_monitor.monitor.text`: the status message;
 - :mod:`~mati_monitor.monitor.quantiles`: the interval statistics in bounded memory.
@@ -13,6 +16,7 @@ from mati_monitor.monitor.core import LoopMonitor
 from mati_monitor.monitor.events import (
     ChannelSnapshot,
     ChannelStatus,
+    DelayExceeded,
     Event,
     GapClosed,
     Level,
@@ -20,6 +24,8 @@ from mati_monitor.monitor.events import (
     LoopStatus,
     MonitorSnapshot,
     OrderError,
+    PersistenceError,
+    ShortInterval,
     TimeReset,
     Violation,
     WarnInterval,
@@ -29,7 +35,8 @@ from mati_monitor.monitor.settings import ChannelLike, ChannelSpec, MonitorSetti
 
 __all__ = [
     'Level', 'MonitorSettings', 'ChannelSpec', 'ChannelLike',
-    'Violation', 'WarnInterval', 'GapClosed', 'TimeReset', 'OrderError', 'LevelChange', 'Event',
+    'Violation', 'WarnInterval', 'GapClosed', 'TimeReset', 'OrderError',
+    'PersistenceError', 'DelayExceeded', 'ShortInterval', 'LevelChange', 'Event',
     'ChannelStatus', 'LoopStatus', 'LoopMonitor', 'MonitorSnapshot', 'ChannelSnapshot',
     'QuantileSketch', 'SketchSnapshot',
 ]

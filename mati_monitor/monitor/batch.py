@@ -2,16 +2,26 @@
 
 :class:`BatchPath` is the part of the monitor that feeds numpy arrays of messages. It works
 on the monitor's own state and calls the same rules (:mod:`mati_monitor.monitor.rules`) and
-the same per-event helpers as the per-message path: the arrays only find the candidates (a
-used stamp, an interval reaching the warning threshold, a closed gap, a broken round-robin
-order); each candidate event is then classified, counted and latched by the code that
+the same per-event checks (:mod:`mati_monitor.monitor.checks`) as the per-message path: the
+arrays only find the candidates (a used stamp, an interval reaching the warning threshold or
+below ``h_min``, a closed gap, a delay above a limit, a closed transmission out of
+round-robin order or of several nodes, a node's count reaching the persistence N); each
+candidate event is then classified, counted and latched by the code that
 :meth:`~mati_monitor.monitor.LoopMonitor.observe` runs, so a rule is written once.
 """
 
 import numpy as np
 
 from mati_monitor.monitor.events import LEVELS, Event, LevelChange
-from mati_monitor.monitor.rules import jumps_back, level_code, out_of_order
+from mati_monitor.monitor.rules import (
+    jumps_back,
+    level_code,
+    out_of_order,
+    persistence_broken,
+    rr_turns,
+    silence_base,
+    stamp_fault,
+)
 
 __all__ = ['BatchPath']
 
@@ -22,13 +32,15 @@ _FIRST_BLOCK = 4096
 _MAX_BLOCK = 1 << 20
 _SCALAR_RUN = 64
 _MAX_SCALAR_RUN = 1 << 16
+# Node sets are int64 bit sets in the arrays: more node slots go through observe().
+_MAX_SLOTS = 62
 
 
 class BatchPath:
     """Mixin of :class:`~mati_monitor.monitor.LoopMonitor`: :meth:`observe_many`.
 
     It holds no state of its own; it reads and updates the monitor's slots and calls its
-    ``observe``, ``_interval_event`` and ``_order_event``.
+    ``observe`` and the checks of :class:`~mati_monitor.monitor.checks.Checks`.
     """
 
     __slots__ = ()
@@ -44,13 +56,15 @@ class BatchPath:
         latched by the per-message helpers), the levels one elementwise rule over the
         latches, the quantile sketches a vectorised
         :meth:`~mati_monitor.monitor.quantiles.QuantileSketch.update`; Python objects are
-        made only for events. A jump back of the clock (a
+        made only for events. Rejected stamps, the start-up wait, delays, the node sets of
+        transmissions and the persistence counts are array operations too. A jump back of
+        the clock (a
         :class:`~mati_monitor.monitor.TimeReset`) ends a vectorised block; the messages from
         there on go through :meth:`observe` for a short run before the next block, so densely
         repeated resets cost no more than the per-message path. The state afterwards --
         counts, statistics, quantile sketches, latches, level -- and the events are exactly
         those of calling :meth:`observe` for each message in order. With a reorder window,
-        messages are fed to :meth:`observe` one by one.
+        messages (and loops of more than 62 nodes) are fed to :meth:`observe` one by one.
 
         Parameters
         ----------
@@ -60,7 +74,7 @@ class BatchPath:
         channel_idx : numpy.ndarray of int
             Channel index of each message.
         recv_ns : numpy.ndarray of int
-            Receive times, non-decreasing (only used by the reorder buffer).
+            Receive times on the stamp clock, non-decreasing.
         used : numpy.ndarray of bool, optional
             Output, same length: set to whether each message became a transmission of the
             merged sequence (not a zero stamp, duplicate, late or shared stamp). Only
@@ -109,18 +123,20 @@ class BatchPath:
             raise IndexError(f'loop {self.name!r}: channel index {high} out of range '
                              f'({len(self._channels)} channels)')
         events: list = []
-        if self._window:
-            self._observe_each(stamps, chans, recv, events, None)
+        if self._window or len(self._nodes) > _MAX_SLOTS:
+            self._observe_each(stamps, chans, recv, events, used)
             return tuple(events) if events else NO_EVENTS
         stamps = stamps.astype(np.int64, copy=False)
         chans = chans.astype(np.intp, copy=False)
+        recv = recv.astype(np.int64, copy=False)
         start, block, run = 0, _FIRST_BLOCK, _SCALAR_RUN
         while start < count:
             stop = min(count, start + block)
-            done = self._observe_block(stamps[start:stop], chans[start:stop], events,
-                                       None if used is None else used[start:stop])
+            done, reset = self._observe_block(stamps[start:stop], chans[start:stop],
+                                              recv[start:stop], events,
+                                              None if used is None else used[start:stop])
             start += done
-            if start == stop:
+            if not reset:  # the whole block, or the messages before the start
                 block = min(2 * block, _MAX_BLOCK)
                 run = _SCALAR_RUN
                 continue
@@ -147,22 +163,79 @@ class BatchPath:
             if used is not None and self._transmissions != before:
                 used[number] = True
 
-    def _observe_block(self, stamps: np.ndarray, chans: np.ndarray, events: list,
-                       used: np.ndarray | None) -> int:
+    def _count(self, chans: np.ndarray, masks: tuple) -> None:
+        """Add the per-channel counts of a block: messages, zero / future / stale stamps,
+        duplicates (``masks`` in that order after the messages; None for none)."""
+        size = len(self._channels)
+        totals = [np.bincount(chans, minlength=size).tolist()]
+        for mask in masks:
+            totals.append((0,) * size if mask is None
+                          else np.bincount(chans[mask], minlength=size).tolist())
+        messages, zeros, future, stale, dups = totals
+        for number, chan in enumerate(self._channels):
+            chan.messages += messages[number]
+            chan.zero_stamps += zeros[number]
+            chan.future_stamps += future[number]
+            chan.stale_stamps += stale[number]
+            chan.duplicates += dups[number]
+        self._zero_stamps += sum(zeros)
+        self._future += sum(future)
+        self._stale += sum(stale)
+        self._duplicates += sum(dups)
+
+    def _wait_for_channels(self, chans: np.ndarray, good: np.ndarray) -> int:
+        """Start-up: mark the channels with a first valid message; where measuring starts.
+
+        Returns the index of the message that completes the set (it starts measuring and
+        is processed as a transmission), or the block size if the set stays incomplete.
+        """
+        firsts = []
+        for number, chan in enumerate(self._channels):
+            if chan.seen:
+                continue
+            hits = np.flatnonzero(good & (chans == number))
+            firsts.append((int(hits[0]) if hits.size else chans.size, chan))
+        begin = max(at for at, _ in firsts)
+        for at, chan in firsts:
+            if at < begin or (at == begin < chans.size):
+                chan.seen = True
+                self._unseen -= 1
+        if begin < chans.size:
+            self._started = True
+        return begin
+
+    def _observe_block(self, stamps: np.ndarray, chans: np.ndarray, recv: np.ndarray,
+                       events: list, used: np.ndarray | None) -> tuple[int, bool]:
         """Vectorised :meth:`observe` of a block (no reorder window) up to its first reset.
 
-        Returns how many messages were consumed: all, or those before the first message
-        that jumps back by the reset threshold (that message is not consumed). "No earlier
+        Returns how many messages were consumed and whether a time reset stopped it: all,
+        those before the first message that jumps back by the reset threshold (that message
+        is not consumed), or those before the message that starts measuring. "No earlier
         stamp" is 0 in the arrays below: every stamp that counts is > 0.
         """
         count = stamps.size
         channels = self._channels
         size = len(channels)
         nonzero = stamps > 0
-        all_nonzero = bool(nonzero.all())
-        # Per channel, the running maximum of the earlier non-zero stamps: what
+        future, stale = stamp_fault(stamps, recv, self._tol)
+        faults = bool(future.any() or stale.any())
+        if faults:
+            future &= nonzero
+            stale &= nonzero
+            good = nonzero & ~future & ~stale
+        else:
+            good = nonzero
+        all_good = bool(good.all())
+        if not self._started:
+            begin = self._wait_for_channels(chans, good)
+            if begin:
+                # Before the start only the counts change.
+                self._count(chans[:begin], (~nonzero[:begin], future[:begin] if faults else None,
+                                            stale[:begin] if faults else None, None))
+                return begin, False
+        # Per channel, the running maximum of the earlier valid stamps: what
         # chan.last_stamp holds when each message arrives (it only ever grows).
-        picked = None if all_nonzero else np.flatnonzero(nonzero)
+        picked = None if all_good else np.flatnonzero(good)
         picked_chans = chans if picked is None else chans[picked]
         if size == 1:
             order = None
@@ -192,15 +265,15 @@ class BatchPath:
             chan_prior[where] = prior
             groups.append((chan, where, values, prior, running))
         duplicate = stamps == chan_prior  # 0 (no earlier stamp) equals no stamp > 0 ...
-        if not all_nonzero:
-            duplicate &= nonzero  # ... but a zero stamp
+        if not all_good:
+            duplicate &= good  # ... but a zero or rejected stamp
         any_duplicate = bool(duplicate.any())
-        clean = all_nonzero and not any_duplicate  # every message is valid
+        clean = all_good and not any_duplicate  # every message is valid
         if clean:
-            valid = nonzero
+            valid = good
             merged = stamps
         else:
-            valid = nonzero & ~duplicate
+            valid = good & ~duplicate
             merged = np.where(valid, stamps, 0)
         # The running maximum of the earlier valid stamps is the last transmission (and the
         # newest stamp: without a window they coincide).
@@ -216,21 +289,17 @@ class BatchPath:
         reset = jumps_back(prior, stamps, self._reset_threshold) & valid
         cut = int(np.argmax(reset)) if reset.any() else count
         if not cut:
-            return 0
+            return 0, True
         if cut < count:
-            stamps, chans, nonzero = stamps[:cut], chans[:cut], nonzero[:cut]
+            stamps, chans, recv, nonzero = stamps[:cut], chans[:cut], recv[:cut], nonzero[:cut]
             duplicate, valid, prior = duplicate[:cut], valid[:cut], prior[:cut]
+            if faults:
+                future, stale = future[:cut], stale[:cut]
 
         # Counts and the channels' own statistics.
-        arrivals = np.bincount(chans, minlength=size) if size > 1 else (cut,)
-        zeros = (0,) * size if all_nonzero else np.bincount(chans[~nonzero], minlength=size)
-        dups = np.bincount(chans[duplicate], minlength=size) if any_duplicate else (0,) * size
-        for number, chan in enumerate(channels):
-            chan.messages += int(arrivals[number])
-            chan.zero_stamps += int(zeros[number])
-            chan.duplicates += int(dups[number])
-        self._zero_stamps += int(sum(zeros))
-        self._duplicates += int(sum(dups))
+        self._count(chans, (None if all_good else ~nonzero,
+                            future if faults else None, stale if faults else None,
+                            duplicate if any_duplicate else None))
         for chan, where, values, chan_before, chan_running in groups:
             if cut < count:
                 taken = cut if grouped is None else int(np.searchsorted(where, cut))
@@ -250,54 +319,155 @@ class BatchPath:
                 continue
             chan.last_interval = int(intervals[-1])
             chan.sketch.update(intervals)
+        # Delays of the valid messages.
+        delay = recv - stamps
+        delays = delay if clean else delay[valid]
+        if delays.size:
+            self._last_delay = int(delays[-1])
+            top = int(delays.max())
+            if self._max_delay is None or top > self._max_delay:
+                self._max_delay = top
+            self._delays.update(np.maximum(delays, 0))
+            senders = chans if clean else chans[valid]
+            for number, chan in enumerate(channels):
+                mine = delays if size == 1 else delays[senders == number]
+                if mine.size:
+                    top = int(mine.max())
+                    if chan.max_delay is None or top > chan.max_delay:
+                        chan.max_delay = top
+        slow = None  # delay candidates
+        if self._delay_limits:
+            slow = valid & (delay > min(limit for limit, _ in self._delay_limits))
+            if not slow.any():
+                slow = None
         fresh = stamps > prior
         late = stamps < prior
+        shared = stamps == prior
         if not clean:
             fresh &= valid
             late &= valid
+            shared &= valid
         self._late += int(np.count_nonzero(late))
         if used is not None:
             used[:cut] = fresh
-        if fresh.all():
-            self._release_many(stamps, chans, events)
-        elif fresh.any():
-            taken_at = np.flatnonzero(fresh)
-            self._release_many(stamps[taken_at], chans[taken_at], events)
-        return cut
+        self._release_block(stamps, chans, recv, fresh, shared, slow, delay, events)
+        return cut, cut < count
 
-    def _release_many(self, sent: np.ndarray, senders: np.ndarray, events: list) -> None:
-        """Vectorised :meth:`_release` and level update of increasing transmissions.
+    def _node_sets(self, chans: np.ndarray, fresh: np.ndarray, shared: np.ndarray,
+                   senders: np.ndarray) -> tuple[np.ndarray, int, list[int], np.ndarray | None]:
+        """The node bit set of each new transmission (its stamp's messages joined).
+
+        Returns the sets, the open transmission's set and channels after the messages that
+        join it, and each message's transmission number (-1: the open one; None without
+        shared stamps).
+        """
+        slots = np.array([chan.slot for chan in self._channels], dtype=np.int64)
+        masks = np.left_shift(1, slots[senders])
+        open_mask, open_chans = self._tx_mask, self._tx_chans
+        if not shared.any():
+            return masks, open_mask, open_chans, None
+        number = np.cumsum(fresh) - 1
+        if not open_mask:
+            shared = shared & (number >= 0)  # the last transmission is closed: not joined
+        joined = np.flatnonzero(fresh | shared)
+        tx = number[joined]
+        starts = np.flatnonzero(np.diff(tx)) + 1
+        starts = np.concatenate(([0], starts)) if tx.size else starts
+        sets = np.bitwise_or.reduceat(np.left_shift(1, slots[chans[joined]]), starts)
+        owners = tx[starts]
+        if owners.size and owners[0] < 0:
+            open_mask |= int(sets[0])
+            open_chans = open_chans + chans[joined[tx < 0]].tolist()
+            sets, owners = sets[1:], owners[1:]
+        masks[owners] = sets
+        return masks, open_mask, open_chans, number
+
+    def _release_block(self, stamps: np.ndarray, chans: np.ndarray, recv: np.ndarray,
+                       fresh: np.ndarray, shared: np.ndarray, slow: np.ndarray | None,
+                       delay: np.ndarray, events: list) -> None:
+        """Vectorised :meth:`_release`, closing and level update of a block's messages.
 
         The arrays select the candidate events; each is classified, counted and latched by
-        ``_order_event`` / ``_interval_event`` in order, exactly as one :meth:`_release`
-        does; the latch ends they leave are spread over the transmissions up to the next
-        candidate, and :func:`~mati_monitor.monitor.rules.level_code` gives every level.
+        the checks in order, exactly as :meth:`observe` does; the latch ends they leave are
+        spread over the messages up to the next candidate, and
+        :func:`~mati_monitor.monitor.rules.level_code` gives every level.
         """
-        total = sent.size
         channels = self._channels
+        at_fresh = np.flatnonzero(fresh)
+        total = at_fresh.size
+        sent, senders = stamps[at_fresh], chans[at_fresh]
+        masks, open_mask, open_chans, number = self._node_sets(chans, fresh, shared, senders)
+        # Closed transmissions: the open one (if any) and each new one but the last, each
+        # closed by the next new transmission.
+        had_open = bool(open_mask) and total > 0
+        if total:
+            closed_masks = np.concatenate(([open_mask], masks[:-1])) if had_open else masks[:-1]
+            closed_stamps = np.concatenate(([self._last], sent[:-1])) if had_open \
+                else sent[:-1]
+            closed_first = np.concatenate(([open_chans[0]], senders[:-1])) if had_open \
+                else senders[:-1]
+            closed_at = at_fresh if had_open else at_fresh[1:]
+        else:
+            closed_masks = closed_at = np.zeros(0, dtype=np.int64)
+        closures = closed_masks.size
+
+        def channels_of(closed: int) -> list[int]:
+            """The channels that carried a closed transmission, in arrival order."""
+            if had_open and closed == 0:
+                return open_chans
+            own = closed - had_open
+            if number is None:
+                return [int(senders[own])]
+            return chans[(number == own) & (fresh | shared)].tolist()
+
+        # Round robin over the closed transmissions; the candidates are the broken ones and
+        # those of several nodes (checked by rr_turns in order).
+        rr_cand, rr_prev, rr_end = None, None, self._rr_pos
+        if self._rr is not None and closures:
+            single = (closed_masks & (closed_masks - 1)) == 0
+            pos = np.log2(closed_masks).astype(np.intp)  # exact for the single nodes
+            reached = pos.copy()
+            several = np.flatnonzero(~single).tolist()
+            for closed in several:
+                prev = self._rr_pos if not closed else int(reached[closed - 1])
+                reached[closed] = rr_turns(prev, int(closed_masks[closed]), self._rr_next)[3]
+            rr_prev = np.empty(closures, dtype=np.intp)
+            rr_prev[0] = -1 if self._rr_pos is None else self._rr_pos
+            rr_prev[1:] = reached[:-1]
+            broken, _ = out_of_order(pos, np.maximum(rr_prev, 0),
+                                     np.array(self._rr_next, dtype=np.intp))
+            rr_cand = (broken & (rr_prev >= 0) & single) | ~single
+            rr_end = int(reached[-1])
+        # Persistence counts over the closed transmissions.
+        since = self._since if self._since is not None or not total else [0] * len(self._nodes)
+        broke = []
+        if closures:
+            index = np.arange(closures)
+            for slot in range(len(since)):
+                sent_by = (closed_masks >> slot) & 1 == 1
+                last_sent = np.where(sent_by, index, -1 - since[slot])
+                counts = index - np.maximum.accumulate(last_sent)
+                self._max_run = max(self._max_run, int(counts.max()))
+                since[slot] = int(counts[-1])
+                if self._pn is not None:
+                    broke += [(closed, slot) for closed in
+                              np.flatnonzero(persistence_broken(counts, self._pn)).tolist()]
+            self._sent_nodes |= int(np.bitwise_or.reduce(closed_masks))
+            broke.sort()
+
+        # Intervals of the new transmissions.
         last, last_ch = self._last, self._last_ch
         before = np.empty(total, dtype=np.int64)
-        before[0] = sent[0] if last is None else last  # no interval yet: a 0 that counts not
-        before[1:] = sent[:-1]
+        if total:
+            before[0] = sent[0] if last is None else last  # no interval yet: a 0 that counts not
+            before[1:] = sent[:-1]
         intervals = sent - before
         first = 0 if last is not None else 1  # index of the first real interval
-
-        # Candidates: an interval reaching the warning threshold (warn_ns <= mati_ns, so
-        # this holds every warning and violation), a closed gap, a broken order.
         candidate = intervals >= self._warn
-        if first:
+        if self._h_min is not None:
+            candidate |= intervals < self._h_min
+        if first and total:
             candidate[0] = False
-        order_error = expected = None
-        if self._rr is not None:
-            positions = np.array([chan.rr_pos for chan in channels], dtype=np.intp)[senders]
-            before_pos = np.empty(total, dtype=np.intp)
-            before_pos[0] = -1 if self._rr_pos is None else self._rr_pos
-            before_pos[1:] = positions[:-1]
-            order_error, expected = out_of_order(positions, np.maximum(before_pos, 0),
-                                                 np.array(self._rr_next, dtype=np.intp))
-            order_error &= before_pos >= 0
-            self._rr_pos = int(positions[-1])
-            candidate |= order_error
         # Gaps already reported as silences: the transmission after each pending stamp.
         closing = None
         pending = self._gap_pending
@@ -314,66 +484,109 @@ class BatchPath:
         if closing is not None:
             candidate |= closing
 
-        # The candidate events, in order, through the per-message helpers.
+        # Every candidate message, in order, through the per-message checks.
+        flagged = np.zeros(stamps.size, dtype=bool)
+        flagged[at_fresh[candidate]] = True
+        if slow is not None:
+            flagged |= slow
+        if rr_cand is not None:
+            flagged[closed_at[rr_cand]] = True
+        broke_at = {}
+        for closed, slot in broke:
+            broke_at.setdefault(closed, []).append(slot)
+            flagged[closed_at[closed]] = True
+        fresh_no = np.cumsum(fresh)  # new transmissions up to each message
         error_start, warn_start = self._error_until, self._warn_until
-        found_at = np.flatnonzero(candidate).tolist()
+        found_at = np.flatnonzero(flagged).tolist()
         found, error_ends, warn_ends = [], [], []
         for at in found_at:
-            stamp = int(sent[at])
-            chan = channels[int(senders[at])]
+            stamp = int(stamps[at])
+            chan = channels[int(chans[at])]
             out = []
-            if order_error is not None and order_error[at]:
-                out.append(self._order_event(stamp, chan, int(expected[at])))
-            if at >= first:
-                prev = channels[int(senders[at - 1]) if at else last_ch]
-                event = self._interval_event(stamp, int(before[at]), int(intervals[at]),
-                                             chan.name, prev.name,
-                                             closing is not None and bool(closing[at]))
-                if event is not None:
-                    out.append(event)
+            if slow is not None and slow[at]:
+                out = self._delay_events(stamp, int(delay[at]), chan.name, out)
+            if fresh[at]:
+                own = int(fresh_no[at]) - 1
+                closed = own - 1 + had_open
+                if closed >= 0:
+                    closed_stamp = int(closed_stamps[closed])
+                    if rr_cand is not None and rr_cand[closed]:
+                        self._rr_pos = None if rr_prev[closed] < 0 else int(rr_prev[closed])
+                        out = self._rr_check(closed_stamp, int(closed_masks[closed]),
+                                             channels_of(closed), out)
+                    for slot in broke_at.get(closed, ()):
+                        out.append(self._persistence_event(
+                            closed_stamp, slot, channels[int(closed_first[closed])].name))
+                if own >= first:
+                    prev = channels[int(senders[own - 1]) if own else last_ch]
+                    interval = int(intervals[own])
+                    event = self._interval_event(
+                        stamp, int(before[own]), interval, chan.name, prev.name,
+                        closing is not None and bool(closing[own]))
+                    if event is not None:
+                        out.append(event)
+                    event = self._short_event(stamp, int(before[own]), interval, chan.name)
+                    if event is not None:
+                        out.append(event)
             found.append(out)
             error_ends.append(self._error_until)
             warn_ends.append(self._warn_until)
+        self._rr_pos = rr_end
 
-        # The latches after each transmission: as left by the last candidate up to it.
+        # The level after each message that can change it (a new transmission or a
+        # candidate): the clock and the newest base as left by the transmissions up to it,
+        # the latches as left by the candidates up to it.
+        active = np.flatnonzero(fresh | flagged) if found_at else at_fresh
+        if not active.size:
+            self._tx_mask, self._tx_chans = open_mask, open_chans
+            return
+        base = silence_base(sent, recv[at_fresh])
+        clocks = np.maximum.accumulate(np.maximum(base, self._clock))
+        newest_no = fresh_no[active]  # 0: before the first new transmission
+        old_base = 0 if self._newest_base is None else self._newest_base
+        newest_base = np.concatenate(([old_base], base))[newest_no]
+        clock = np.concatenate(([self._clock], clocks))[newest_no]
         if found_at:
-            marks = np.zeros(total, dtype=np.intp)
+            marks = np.zeros(stamps.size, dtype=np.intp)
             marks[found_at] = np.arange(1, len(found_at) + 1)
-            latest = np.maximum.accumulate(marks)
+            latest = np.maximum.accumulate(marks)[active]
             error_until = np.array([error_start, *error_ends], dtype=np.int64)[latest]
             warn_until = np.array([warn_start, *warn_ends], dtype=np.int64)[latest]
         else:
             error_until, warn_until = error_start, warn_start
-        # The level after each transmission (newest = the transmission, the clock never
-        # behind it).
-        if self._clock <= sent[0]:
-            clock, gap = sent, 0  # the usual case: no silence check ran ahead of the stamps
-        else:
-            clock = np.maximum(sent, self._clock)
-            gap = clock - sent
-        level = level_code(gap, clock, error_until, warn_until, self._mati, self._warn)
-        change = np.empty(total, dtype=bool)
+        level = level_code(clock - newest_base, clock, error_until, warn_until, self._mati,
+                           self._warn)
+        change = np.empty(active.size, dtype=bool)
         change[0] = level[0] != int(self._level)
         np.not_equal(level[1:], level[:-1], out=change[1:])
 
-        # Events in the order of observe(): a transmission's own events, then the level.
+        # Events in the order of observe(): a message's own events, then the level.
         name = self.name
-        number, count = 0, len(found_at)
-        flagged = change if not count else change | candidate
-        for at in np.flatnonzero(flagged).tolist():
-            if number < count and found_at[number] == at:
-                events.extend(found[number])
-                number += 1
-            if change[at]:
-                events.append(LevelChange(name, LEVELS[int(level[at - 1]) if at
+        number_found, count = 0, len(found_at)
+        marked = change if not count else change | flagged[active]
+        for where in np.flatnonzero(marked).tolist():
+            at = int(active[where])
+            if number_found < count and found_at[number_found] == at:
+                events.extend(found[number_found])
+                number_found += 1
+            if change[where]:
+                events.append(LevelChange(name, LEVELS[int(level[where - 1]) if where
                                                        else int(self._level)],
-                                          LEVELS[int(level[at])], int(clock[at])))
+                                          LEVELS[int(level[where])], int(clock[where])))
 
-        self._transmissions += total
-        self._last = self._newest = int(sent[-1])
-        self._last_ch = self._newest_ch = int(senders[-1])
-        if total > first:
-            self._last_interval = int(intervals[-1])
-            self._intervals.update(intervals[first:] if first else intervals)
-        self._clock = int(clock[-1])
+        if total:
+            self._transmissions += total
+            self._last = self._newest = int(sent[-1])
+            self._last_ch = self._newest_ch = int(senders[-1])
+            self._newest_base = int(base[-1])
+            self._clock = int(clocks[-1])
+            self._since = since
+            self._tx_mask = int(masks[-1])
+            self._tx_chans = channels_of(closures) if number is not None \
+                else [int(senders[-1])]
+            if total > first:
+                self._last_interval = int(intervals[-1])
+                self._intervals.update(intervals[first:] if first else intervals)
+        else:
+            self._tx_mask, self._tx_chans = open_mask, open_chans
         self._level = LEVELS[int(level[-1])]

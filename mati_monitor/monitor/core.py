@@ -11,47 +11,83 @@ replay feeds it a whole bag at once through :meth:`LoopMonitor.observe_many` (ve
 exactly the result of :meth:`~LoopMonitor.observe` per message) and calls
 :meth:`LoopMonitor.flush` at the end.
 
-Clocks
-------
-All times are integer nanoseconds. *Stamps* (``stamp_ns``) and the ``now_ns`` of
-:meth:`~LoopMonitor.check_deadline` / :meth:`~LoopMonitor.status` are on the clock of the
-transmissions (header stamps, i.e. ROS time); the error hold and the silence deadline are
-measured on it. *Receive times* (``recv_ns``) are only used to hold arrivals in the reorder
-buffer and should be non-decreasing (a monotonic or system clock).
+Clocks and stamps
+-----------------
+All times are integer nanoseconds on one clock: *stamps* (``stamp_ns``, header stamps, i.e.
+ROS time), *receive times* (``recv_ns``: the ROS time at reception live, the log time in a
+bag; for ``stamp: receive`` the stamp itself) and the ``now_ns`` of
+:meth:`~LoopMonitor.check_deadline` / :meth:`~LoopMonitor.status`. Receive times should be
+non-decreasing (the reorder buffer holds arrivals on them).
+
+Each stamp is first compared with its receive time (issue 13). One more than
+``stamp_tolerance_ns`` (default: the MATI) ahead is a *future stamp*, more than that behind a
+*stale stamp*: counted (``future_stamps``, ``stale_stamps``, per loop and channel), never a
+transmission, never moving the loop's clock, never in a statistic. A stamp
+``reset_threshold_ns`` or more older than the newest one while its receive time agrees with
+it (the stamps and the receive clock jumped back together: a bag played in a loop, a
+simulation restart) is a *time reset*: the buffer is flushed, a :class:`TimeReset` is
+emitted and the sequence restarts from that stamp while the statistics continue. So a single
+stamp far off the receive clock is rejected, and only a jump of both clocks restarts.
+
+The loop's clock is the latest of ``check_deadline``'s ``now_ns`` and, per used stamp,
+``min(stamp, receive time)``; the silence deadline of the newest transmission is
+``min(stamp, receive time) + MATI``, so a stamp ahead of its receive time cannot postpone an
+``ERROR``. The delay of a message is its receive time minus its stamp (issue 10 §4).
+
+Start-up
+--------
+With ``start_when_all_channels`` (default) the loop stays ``STALE`` -- messages are counted,
+nothing else -- until every channel has delivered a first valid message (non-zero, not
+rejected); measuring starts at the message that completes the set (``started``,
+``waiting_for`` in :class:`LoopStatus`). A time reset later does not wait again.
 
 Merging
 -------
-A transmission is a distinct stamp value. The same stamp on several channels (one
-transmission carried by several topics) counts once; the same stamp twice in a row on one
-channel is a *duplicate*; a stamp ``<= 0`` (an unset header) is a *zero stamp*; both are
-ignored. With ``reorder_window_ns = 0`` a stamp is used at once, and one older than the last
-used stamp is *late* (counted, not used). With a window ``W > 0`` arrivals wait in a bounded
-buffer: an arrival received at ``r`` expires at ``r + W``; when it expires, it and every
-buffered stamp not newer than it are released in stamp order (a watermark), so no arrival is
-held longer than ``W`` and stamps that arrive out of order across channels by less than ``W``
-are merged exactly. If the buffer reaches ``reorder_capacity``, its oldest arrival is
-expired early.
+A transmission is a distinct stamp value. The same stamp on several channels is *one
+transmission of the union of their nodes* (its Lyapunov function drops at least as much as
+for each node alone; issue 10 §3): round-robin order and persistence count it so, e.g. nodes
+{0, 1} at one stamp cover both turns whatever their arrival order. The same stamp twice in a
+row on one channel is a *duplicate*; a stamp ``<= 0`` (an unset header) is a *zero stamp*;
+both are ignored. With ``reorder_window_ns = 0`` a stamp is used at once, and one older than
+the last used stamp is *late* (counted, not used). With a window ``W > 0`` arrivals wait in
+a bounded buffer: an arrival received at ``r`` expires at ``r + W``; when it expires, it and
+every buffered stamp not newer than it are released in stamp order (a watermark), so no
+arrival is held longer than ``W`` and stamps that arrive out of order across channels by
+less than ``W`` are merged exactly. If the buffer reaches ``reorder_capacity``, its oldest
+arrival is expired early.
+
+A transmission is *closed* when the next one is used (or at a time reset, or ``flush``):
+only then are its nodes final, so its round-robin order and the persistence counts are
+checked then, and an :class:`OrderError` / :class:`PersistenceError` comes with the message
+that closed it (its ``stamp_ns`` is that of the transmission concerned).
 
 Levels
 ------
-- ``STALE``: no stamp seen yet.
+- ``STALE``: no transmission yet (or still waiting for the channels).
 - ``ERROR``: an interval ``> MATI`` or a silence ``> MATI`` (found by the clock in
   :meth:`~LoopMonitor.check_deadline`), latched until ``error_hold_ns`` after the stamp that
   ended it (a silence keeps ``ERROR`` for as long as it lasts).
-- ``WARN``: an interval ``>= warn_ratio * MATI`` (rounded to the nearest ns) latched for the
-  same ``error_hold_ns`` — so that a single near miss at 5 kHz is still visible on a 1 Hz
-  diagnostics display — or a silence in progress that has reached that threshold; with
-  ``rr_order``, also a transmission out of the round-robin order (latched alike: the RR
-  certificate assumes the order).
+- ``WARN``: a WARN event, latched for the same ``error_hold_ns`` (so that a single one at
+  5 kHz is still visible on a 1 Hz diagnostics display), or a silence in progress that has
+  reached ``warn_ratio * MATI`` (rounded to the nearest ns). The WARN events, each counted in
+  ``warnings`` and in its own counter: an interval ``>= warn_ratio * MATI``
+  (``warn_intervals``); with ``rr_order``, a transmission out of the round-robin order
+  (``order_errors``: the RR certificate assumes the order); with ``persistent_n`` = N, a
+  node silent for N consecutive transmissions (``persistence_errors``); a delay above
+  ``max_delay_ns`` or ``mad_ns`` (``delay_warnings``); an interval below ``h_min_ns``
+  (``short_intervals``; merged simultaneous messages are one transmission, no interval).
 - ``OK`` otherwise.
 
 One gap counts as one violation: when a silence has been reported and the transmission that
 ends it arrives, it produces a :class:`GapClosed` event carrying the real interval (which
 enters the statistics) instead of a second :class:`Violation`.
 
-A stamp ``reset_threshold_ns`` or more older than the newest one means the clock jumped back
-(a replayed bag looping, a simulation restart): the buffer is flushed, a :class:`TimeReset`
-is emitted, and the sequence restarts from that stamp while the statistics continue.
+Persistence
+-----------
+Per node the monitor counts the transmissions since the node last sent (from the first
+transmission of a sequence). ``observed_n`` is 1 + the most such count ever reached (the
+most transmissions of other nodes between two of one node's, open runs included): the
+smallest persistence N the schedule seen so far satisfies; None until every node has sent.
 """
 
 import heapq
@@ -59,42 +95,22 @@ from collections import deque
 from collections.abc import Sequence
 
 from mati_monitor.monitor.batch import NO_EVENTS, BatchPath
-from mati_monitor.monitor.events import (
-    LEVELS,
-    ChannelSnapshot,
-    ChannelStatus,
-    Event,
-    GapClosed,
-    Level,
-    LevelChange,
-    LoopStatus,
-    MonitorSnapshot,
-    OrderError,
-    TimeReset,
-    Violation,
-    WarnInterval,
-)
+from mati_monitor.monitor.checks import Checks, append_event
+from mati_monitor.monitor.events import LEVELS, Event, Level, LevelChange, TimeReset, Violation
 from mati_monitor.monitor.quantiles import QuantileSketch
-from mati_monitor.monitor.rules import (
-    NEVER,
-    jumps_back,
-    latch,
-    level_code,
-    out_of_order,
-)
+from mati_monitor.monitor.report import Report
+from mati_monitor.monitor.rules import NEVER, jumps_back, level_code, silence_base, stamp_fault
 from mati_monitor.monitor.settings import (
     ChannelLike,
     ChannelSpec,
-    ChannelState,
     MonitorSettings,
     make_channels,
 )
-from mati_monitor.monitor.text import status_message
 
 __all__ = ['LoopMonitor']
 
 
-class LoopMonitor(BatchPath):
+class LoopMonitor(Checks, Report, BatchPath):
     """Merge the channels of one loop into one transmission sequence and check its intervals.
 
     Memory is bounded (fixed histograms, a reorder buffer of at most ``reorder_capacity``
@@ -110,13 +126,13 @@ class LoopMonitor(BatchPath):
         The loop's channels (``name`` unique, ``node`` index >= 0); ``channel_index`` in
         :meth:`observe` indexes this sequence.
     settings : MonitorSettings
-        MATI, thresholds, windows and the optional round-robin order.
+        MATI, thresholds, windows, tolerances and the protocol checks.
 
     Raises
     ------
     ConfigError
-        For an empty or duplicated channel list, or a round-robin order that does not match
-        the channels' nodes.
+        For an empty or duplicated channel list, a round-robin order that does not match
+        the channels' nodes, or a ``persistent_n`` below the number of nodes.
 
     Examples
     --------
@@ -132,14 +148,19 @@ class LoopMonitor(BatchPath):
     """
 
     __slots__ = (
-        'name', 'settings', '_channels', '_mati', '_warn', '_hold', '_window', '_capacity',
-        '_reset_threshold', '_rr', '_rr_next', '_rr_pos',
-        '_last', '_last_ch', '_newest', '_newest_ch', '_clock', '_level',
+        'name', 'settings', '_channels', '_nodes', '_mati', '_warn', '_hold', '_window',
+        '_capacity', '_reset_threshold', '_tol', '_rr', '_rr_next', '_rr_pos', '_pn',
+        '_h_min', '_delay_limits',
+        '_started', '_unseen',
+        '_last', '_last_ch', '_newest', '_newest_ch', '_newest_base', '_clock', '_level',
         '_error_until', '_warn_until', '_last_error', '_last_warn',
         '_silence_for', '_gap_pending',
         '_heap', '_arrivals', '_watermark', '_seq',
+        '_tx_mask', '_tx_chans', '_since', '_max_run', '_sent_nodes',
         '_intervals', '_last_interval', '_transmissions', '_violations', '_warnings',
-        '_duplicates', '_late', '_zero_stamps', '_resets', '_order_errors',
+        '_warn_intervals', '_persistence_errors', '_delay_warnings', '_short_intervals',
+        '_duplicates', '_late', '_zero_stamps', '_future', '_stale', '_resets',
+        '_order_errors', '_delays', '_last_delay', '_max_delay',
     )
 
     def __init__(self, name: str, channels: Sequence[ChannelLike],
@@ -148,47 +169,55 @@ class LoopMonitor(BatchPath):
         self.name = name
         self.settings = settings
         rr = settings.rr_order
+        # The node of each slot (a channel's bit in a transmission's node set).
+        self._nodes = rr if rr is not None else tuple(sorted({c.node for c in self._channels}))
         # The position due after each position of the cyclic order.
         self._rr_next = () if rr is None else tuple((pos + 1) % len(rr) for pos in range(len(rr)))
         self._rr = rr
+        self._pn = settings.persistent_n
+        self._h_min = settings.h_min_ns
+        self._delay_limits = tuple(
+            (limit, cause) for limit, cause in ((settings.max_delay_ns, 'max_delay'),
+                                                (settings.mad_ns, 'mad'))
+            if limit is not None)
         self._mati = settings.mati_ns
         self._warn = settings.warn_ns
         self._hold = settings.error_hold_ns
         self._window = settings.reorder_window_ns
         self._capacity = settings.reorder_capacity
         self._reset_threshold = settings.reset_threshold_ns
+        self._tol = settings.stamp_tolerance_ns
+        self._started = not settings.start_when_all_channels
+        self._unseen = len(self._channels)
         self._intervals = QuantileSketch()
+        self._delays = QuantileSketch()
+        self._last_delay = self._max_delay = None
         self._level = Level.STALE
-        self._transmissions = 0
-        self._violations = 0
-        self._warnings = 0
-        self._duplicates = 0
-        self._late = 0
-        self._zero_stamps = 0
-        self._resets = 0
-        self._order_errors = 0
-        self._last_error = None
-        self._last_warn = None
-        self._last_interval = None
+        self._transmissions = self._violations = self._warnings = 0
+        self._warn_intervals = self._persistence_errors = 0
+        self._delay_warnings = self._short_intervals = 0
+        self._duplicates = self._late = self._zero_stamps = 0
+        self._future = self._stale = self._resets = self._order_errors = 0
+        self._max_run = self._sent_nodes = 0
+        self._last_error = self._last_warn = self._last_interval = None
         self._heap = []
         self._arrivals = deque()
         self._seq = 0
         self._gap_pending = deque()
-        self._error_until = NEVER
-        self._warn_until = NEVER
-        self._clock = NEVER
+        self._error_until = self._warn_until = self._clock = NEVER
         self._restart()
 
     def _restart(self) -> None:
         """Start a new transmission sequence (at construction and after a time reset)."""
-        self._last = None
-        self._last_ch = None
-        self._newest = None
-        self._newest_ch = None
+        self._last = self._last_ch = None
+        self._newest = self._newest_ch = self._newest_base = None
         self._rr_pos = None
         self._silence_for = None
         self._gap_pending.clear()
         self._watermark = 0
+        self._tx_mask = 0
+        self._tx_chans = []
+        self._since = None
         for chan in self._channels:
             chan.last_stamp = None
 
@@ -233,13 +262,13 @@ class LoopMonitor(BatchPath):
         channel_index : int
             Index of the channel in the constructor's ``channels``.
         recv_ns : int
-            Receive time, non-decreasing; only used by the reorder buffer.
+            Receive time on the stamp clock, non-decreasing.
 
         Returns
         -------
         tuple of Event
             Events caused by this message (usually the shared empty tuple): violations,
-            warnings, order errors, a time reset, a level change.
+            warnings, order / persistence errors, delays, a time reset, a level change.
 
         Raises
         ------
@@ -254,6 +283,22 @@ class LoopMonitor(BatchPath):
             chan.zero_stamps += 1
             self._zero_stamps += 1
             return NO_EVENTS
+        future, stale = stamp_fault(stamp_ns, recv_ns, self._tol)
+        if future or stale:
+            if future:
+                chan.future_stamps += 1
+                self._future += 1
+            else:
+                chan.stale_stamps += 1
+                self._stale += 1
+            return NO_EVENTS
+        if not self._started:
+            if not chan.seen:
+                chan.seen = True
+                self._unseen -= 1
+            if self._unseen:
+                return NO_EVENTS
+            self._started = True
         chan_last = chan.last_stamp
         if stamp_ns == chan_last:
             chan.duplicates += 1
@@ -264,6 +309,15 @@ class LoopMonitor(BatchPath):
         if newest is not None and jumps_back(newest, stamp_ns, self._reset_threshold):
             events = self._reset(stamp_ns, channel_index)
             chan_last = newest = None
+        delay = recv_ns - stamp_ns
+        self._last_delay = delay
+        if self._max_delay is None or delay > self._max_delay:
+            self._max_delay = delay
+        if chan.max_delay is None or delay > chan.max_delay:
+            chan.max_delay = delay
+        self._delays.add(delay if delay > 0 else 0)
+        if self._delay_limits:
+            events = self._delay_events(stamp_ns, delay, chan.name, events)
         # The channel's own intervals, in its arrival order.
         if chan_last is None:
             chan.last_stamp = stamp_ns
@@ -279,10 +333,13 @@ class LoopMonitor(BatchPath):
             # Equal: the same transmission seen on another channel. Older: too late to merge.
             if stamp_ns < last:
                 self._late += 1
-            return tuple(events) if events else NO_EVENTS
+            elif self._tx_mask:
+                self._join(channel_index)
+            return self._level_events(events) if events else NO_EVENTS
         if newest is None or stamp_ns > newest:
             self._newest = newest = stamp_ns
             self._newest_ch = channel_index
+            self._newest_base = silence_base(stamp_ns, recv_ns)
         if self._window:
             heapq.heappush(self._heap, (stamp_ns, self._seq, channel_index))
             self._seq += 1
@@ -295,8 +352,8 @@ class LoopMonitor(BatchPath):
                 events = self._release_upto(self._watermark, events)
         else:
             events = self._release(stamp_ns, channel_index, events)
-        if newest > self._clock:
-            self._clock = newest
+        if self._newest_base > self._clock:
+            self._clock = self._newest_base
         return self._level_events(events)
 
     def _level_events(self, events: list | None) -> tuple[Event, ...]:
@@ -311,31 +368,34 @@ class LoopMonitor(BatchPath):
         return tuple(events) if events else NO_EVENTS
 
     def _level_at(self, now_ns: int) -> Level:
-        newest = self._newest
-        if newest is None:
+        base = self._newest_base
+        if base is None:
             if self._transmissions == 0:
                 return Level.STALE
             gap = NEVER  # after a time reset, before the next stamp: only the latches count
         else:
-            gap = now_ns - newest
+            gap = now_ns - base
         return LEVELS[level_code(gap, now_ns, self._error_until, self._warn_until, self._mati,
                                  self._warn)]
 
+    def _join(self, channel_index: int) -> None:
+        """A message with the open transmission's stamp: its node joins the transmission."""
+        self._tx_mask |= 1 << self._channels[channel_index].slot
+        self._tx_chans.append(channel_index)
+
     def _release(self, stamp_ns: int, channel_index: int, events: list | None) -> list | None:
         """Use one transmission of the merged sequence (stamps arrive here increasing)."""
+        events = self._close(events)
         last = self._last
         self._transmissions += 1
         self._last = stamp_ns
         prev_index = self._last_ch
         self._last_ch = channel_index
         chan = self._channels[channel_index]
-        if self._rr is not None:
-            prev = self._rr_pos
-            self._rr_pos = chan.rr_pos
-            if prev is not None:
-                broken, expected = out_of_order(chan.rr_pos, prev, self._rr_next)
-                if broken:
-                    events = _append(events, self._order_event(stamp_ns, chan, expected))
+        self._tx_mask = 1 << chan.slot
+        self._tx_chans = [channel_index]
+        if self._since is None:
+            self._since = [0] * len(self._nodes)
         if last is None:
             return events
         interval = stamp_ns - last
@@ -347,46 +407,10 @@ class LoopMonitor(BatchPath):
             pending.popleft()
         event = self._interval_event(stamp_ns, last, interval, chan.name,
                                      self._channels[prev_index].name, closes_gap)
-        return events if event is None else _append(events, event)
-
-    # ------------------------------------------------------------------ events (both paths)
-
-    def _interval_event(self, stamp_ns: int, prev_stamp_ns: int, interval_ns: int,
-                        channel: str, prev_channel: str,
-                        closes_gap: bool) -> Violation | WarnInterval | GapClosed | None:
-        """Classify one interval; count and latch its event (None for a quiet interval).
-
-        Called by :meth:`_release` for every interval and by the vectorised path for each
-        candidate it found.
-        """
-        if closes_gap:
-            # The end of a gap already reported as a silence: record it, do not count again.
-            event = GapClosed(self.name, stamp_ns, prev_stamp_ns, interval_ns, self._mati,
-                              channel, prev_channel)
-        elif interval_ns > self._mati:
-            self._violations += 1
-            event = Violation('interval', self.name, stamp_ns, prev_stamp_ns, interval_ns,
-                              self._mati, channel, prev_channel)
-        elif interval_ns >= self._warn:
-            self._warnings += 1
-            event = WarnInterval(self.name, stamp_ns, prev_stamp_ns, interval_ns, self._mati,
-                                 self._warn, channel, prev_channel)
-            self._last_warn = event
-            self._warn_until = latch(self._warn_until, stamp_ns, self._hold)
-            return event
-        else:
-            return None
-        self._last_error = event
-        self._error_until = latch(self._error_until, stamp_ns, self._hold)
-        return event
-
-    def _order_event(self, stamp_ns: int, chan: ChannelState, expected_pos: int) -> OrderError:
-        """A round-robin transmission out of order: count it and latch WARN."""
-        self._order_errors += 1
-        event = OrderError(self.name, stamp_ns, chan.node, self._rr[expected_pos], chan.name)
-        self._last_warn = event
-        self._warn_until = latch(self._warn_until, stamp_ns, self._hold)
-        return event
+        if event is not None:
+            events = append_event(events, event)
+        short = self._short_event(stamp_ns, last, interval, chan.name)
+        return events if short is None else append_event(events, short)
 
     # ------------------------------------------------------------------ reorder buffer
 
@@ -409,6 +433,8 @@ class LoopMonitor(BatchPath):
             stamp, _, index = heapq.heappop(heap)
             if self._last is not None and stamp <= self._last:
                 # Same stamp from another channel, buffered together: one transmission.
+                if stamp == self._last and self._tx_mask:
+                    self._join(index)
                 continue
             events = self._release(stamp, index, events)
         return events
@@ -423,18 +449,18 @@ class LoopMonitor(BatchPath):
 
     def _reset(self, stamp_ns: int, channel_index: int) -> list:
         """The clock jumped back to ``stamp_ns``: close the old sequence, start a new one."""
-        events = self._release_all(None) or []
+        events = self._close(self._release_all(None)) or []
         old_newest = self._newest
         events.append(TimeReset(self.name, stamp_ns, old_newest, old_newest - stamp_ns,
                                 self._channels[channel_index].name))
         self._resets += 1
         # Keep what is left of the latches, moved onto the new time line.
-        clock = max(self._clock, old_newest)
+        clock = max(self._clock, self._newest_base)
         shift = stamp_ns - clock
         # Expired latches are dropped: moved by the jump they would come alive again.
         self._error_until = self._error_until + shift if self._error_until > clock else NEVER
         self._warn_until = self._warn_until + shift if self._warn_until > clock else NEVER
-        if clock - old_newest > self._mati:
+        if clock - self._newest_base > self._mati:
             # A silence was in progress when the clock jumped: hold ERROR from here.
             self._error_until = max(self._error_until, stamp_ns + self._hold)
         self._clock = stamp_ns
@@ -446,17 +472,18 @@ class LoopMonitor(BatchPath):
     def check_deadline(self, now_ns: int, recv_ns: int | None = None) -> tuple[Event, ...]:
         """Detect a silence longer than the MATI from the clock, without waiting for a message.
 
-        Emits at most one silence :class:`Violation` per gap (when ``now_ns > newest stamp +
-        mati_ns``), and a :class:`LevelChange` when the level at ``now_ns`` differs from the
-        last one reported (entering a silence, or the end of the error/warn hold).
+        Emits at most one silence :class:`Violation` per gap (when ``now_ns >
+        min(newest stamp, its receive time) + mati_ns``), and a :class:`LevelChange` when the
+        level at ``now_ns`` differs from the last one reported (entering a silence, or the
+        end of the error/warn hold).
 
         Parameters
         ----------
         now_ns : int
-            Current time on the stamp clock.
+            Current time on the stamp clock (= the receive clock).
         recv_ns : int, optional
-            Current time on the receive clock; when given, the reorder buffer first releases
-            the arrivals whose hold has ended.
+            When given, the reorder buffer first releases the arrivals whose hold has ended
+            by it.
 
         Returns
         -------
@@ -467,18 +494,15 @@ class LoopMonitor(BatchPath):
             events = self._expire(recv_ns, events)
         if now_ns > self._clock:
             self._clock = now_ns
-        newest = self._newest
-        if newest is not None and now_ns - newest > self._mati and self._silence_for != newest:
+        newest, base = self._newest, self._newest_base
+        if newest is not None and now_ns - base > self._mati and self._silence_for != newest:
             self._silence_for = newest
             self._gap_pending.append(newest)
             self._violations += 1
-            event = Violation('silence', self.name, newest + self._mati, newest, now_ns - newest,
+            event = Violation('silence', self.name, base + self._mati, newest, now_ns - base,
                               self._mati, None, self._channels[self._newest_ch].name)
             self._last_error = event
-            if events is None:
-                events = [event]
-            else:
-                events.append(event)
+            events = append_event(events, event)
         return self._level_events(events)
 
     def deadline_ns(self) -> int | None:
@@ -487,13 +511,14 @@ class LoopMonitor(BatchPath):
         Returns
         -------
         int or None
-            ``newest stamp + mati_ns + 1`` (the silence must exceed the MATI), or None before
-            any stamp and after the current silence has been reported.
+            ``min(newest stamp, its receive time) + mati_ns + 1`` (the silence must exceed
+            the MATI), or None before any stamp and after the current silence has been
+            reported.
         """
         newest = self._newest
         if newest is None or self._silence_for == newest:
             return None
-        return newest + self._mati + 1
+        return self._newest_base + self._mati + 1
 
     def next_wakeup_ns(self) -> int | None:
         """Earliest future time at which the level may change without a new message.
@@ -507,12 +532,12 @@ class LoopMonitor(BatchPath):
         deadline = self.deadline_ns()
         if deadline is not None:
             candidates.append(deadline)
-            if self._newest + self._warn > clock:
-                candidates.append(self._newest + self._warn)
+            if self._newest_base + self._warn > clock:
+                candidates.append(self._newest_base + self._warn)
         return min(candidates) if candidates else None
 
     def flush(self, now_ns: int | None = None) -> tuple[Event, ...]:
-        """Release the whole reorder buffer in stamp order (end of a replay or of a session).
+        """Release the whole reorder buffer and close the last transmission (end of a run).
 
         Parameters
         ----------
@@ -523,82 +548,7 @@ class LoopMonitor(BatchPath):
         -------
         tuple of Event
         """
-        events = self._level_events(self._release_all(None))
+        events = self._level_events(self._close(self._release_all(None)))
         if now_ns is not None:
             events = events + self.check_deadline(now_ns)
         return events
-
-    # ------------------------------------------------------------------ reporting
-
-    def status(self, now_ns: int) -> LoopStatus:
-        """Return a snapshot of the loop at ``now_ns`` (stamp clock); changes nothing.
-
-        The level is the one :meth:`check_deadline` would report at ``now_ns``; a silence in
-        progress that is not reported yet is already included in ``violations``.
-        """
-        level = self._level_at(now_ns)
-        newest = self._newest
-        pending = (newest is not None and now_ns - newest > self._mati
-                   and self._silence_for != newest)
-        sketch = self._intervals
-        p50, p99 = sketch.quantiles((0.5, 0.99))
-        channels = tuple(
-            ChannelStatus(chan.name, chan.node, chan.messages, chan.duplicates,
-                          chan.zero_stamps, chan.last_interval, chan.sketch.max,
-                          chan.sketch.mean, chan.sketch.quantile(0.99))
-            for chan in self._channels)
-        message = status_message(
-            level, now_ns, mati_ns=self._mati, warn_ns=self._warn,
-            warn_ratio=self.settings.warn_ratio, newest_ns=newest, max_interval_ns=sketch.max,
-            violations=self._violations, zero_stamps=self._zero_stamps,
-            order_errors=self._order_errors, last_error=self._last_error,
-            last_warn=self._last_warn)
-        return LoopStatus(
-            name=self.name, level=level, message=message,
-            now_ns=now_ns, mati_ns=self._mati, warn_ns=self._warn,
-            transmissions=self._transmissions, last_interval_ns=self._last_interval,
-            max_interval_ns=sketch.max, mean_interval_ns=sketch.mean,
-            p50_interval_ns=p50, p99_interval_ns=p99,
-            violations=self._violations + pending, warnings=self._warnings,
-            worst_ratio=None if sketch.max is None else sketch.max / self._mati,
-            since_last_ns=None if newest is None else now_ns - newest,
-            duplicates=self._duplicates, late=self._late, zero_stamps=self._zero_stamps,
-            resets=self._resets, order_errors=self._order_errors, buffered=len(self._heap),
-            channels=channels)
-
-    def snapshot(self) -> MonitorSnapshot:
-        """Return the complete state of the monitor (counts, statistics, latches, level).
-
-        Unlike :meth:`status` it includes the inner state (latches, the reorder buffer,
-        the histograms); two monitors with equal snapshots behave alike from then on.
-        """
-        def when(ns: int) -> int | None:
-            return None if ns == NEVER else ns
-
-        return MonitorSnapshot(
-            level=self._level, clock_ns=when(self._clock),
-            transmissions=self._transmissions, violations=self._violations,
-            warnings=self._warnings, duplicates=self._duplicates, late=self._late,
-            zero_stamps=self._zero_stamps, resets=self._resets,
-            order_errors=self._order_errors, last_ns=self._last, last_channel=self._last_ch,
-            newest_ns=self._newest, newest_channel=self._newest_ch,
-            last_interval_ns=self._last_interval, error_until_ns=when(self._error_until),
-            warn_until_ns=when(self._warn_until), last_error=self._last_error,
-            last_warn=self._last_warn, silence_reported_for_ns=self._silence_for,
-            gaps_pending=tuple(self._gap_pending), rr_position=self._rr_pos,
-            buffered=tuple(sorted(self._heap)), arrivals=tuple(self._arrivals),
-            watermark_ns=self._watermark, arrival_count=self._seq,
-            intervals=self._intervals.snapshot(),
-            channels=tuple(
-                ChannelSnapshot(chan.name, chan.node, chan.rr_pos, chan.last_stamp,
-                                chan.last_interval, chan.messages, chan.duplicates,
-                                chan.zero_stamps, chan.sketch.snapshot())
-                for chan in self._channels))
-
-
-def _append(events: list | None, event: Event) -> list:
-    """``events`` with ``event`` appended (a new list for None: most calls have none)."""
-    if events is None:
-        return [event]
-    events.append(event)
-    return events

@@ -12,8 +12,9 @@ from mati_monitor.monitor.quantiles import SketchSnapshot
 from mati_monitor.units import seconds
 
 __all__ = ['Level', 'Violation', 'WarnInterval', 'GapClosed', 'TimeReset', 'OrderError',
-           'LevelChange', 'Event', 'ChannelStatus', 'LoopStatus', 'ChannelSnapshot',
-           'MonitorSnapshot', 'LEVELS']
+           'PersistenceError', 'DelayExceeded', 'ShortInterval', 'LevelChange', 'Event',
+           'ChannelStatus', 'LoopStatus', 'ChannelSnapshot', 'MonitorSnapshot', 'LEVELS',
+           'WarnEvent']
 
 class Level(enum.IntEnum):
     """Status levels, with the byte values of ``diagnostic_msgs/DiagnosticStatus``."""
@@ -144,6 +145,54 @@ class OrderError:
 
 
 @dataclass(frozen=True, slots=True)
+class PersistenceError:
+    """Protocol persistent N broken: ``node`` sent nothing in ``skipped`` (= N) transmissions.
+
+    ``stamp_ns`` and ``channel`` are those of the N-th transmission without the node (its
+    first channel); latched as ``WARN`` like an :class:`OrderError`.
+    """
+
+    loop: str
+    stamp_ns: int
+    node: int
+    skipped: int
+    n: int
+    channel: str
+
+
+@dataclass(frozen=True, slots=True)
+class DelayExceeded:
+    """A message's delay (receive time minus stamp) above a limit; latched as ``WARN``.
+
+    ``cause`` is ``'max_delay'`` (the loop's ``max_delay_s``) or ``'mad'`` (the certificate's
+    maximum allowable delay).
+    """
+
+    loop: str
+    stamp_ns: int
+    delay_ns: int
+    limit_ns: int
+    channel: str
+    cause: Literal['max_delay', 'mad']
+
+
+@dataclass(frozen=True, slots=True)
+class ShortInterval:
+    """An interval below the certificate's minimum interval ``h_min_ns``; latched as ``WARN``."""
+
+    loop: str
+    stamp_ns: int
+    prev_stamp_ns: int
+    interval_ns: int
+    h_min_ns: int
+    channel: str
+
+
+#: The WARN events that set the warn latch (``last_warn``).
+WarnEvent = WarnInterval | OrderError | PersistenceError | DelayExceeded | ShortInterval
+
+
+@dataclass(frozen=True, slots=True)
 class LevelChange:
     """The level went from ``old`` to ``new`` at ``stamp_ns`` (stamp clock)."""
 
@@ -153,16 +202,20 @@ class LevelChange:
     stamp_ns: int
 
 
-Event = Violation | WarnInterval | GapClosed | TimeReset | OrderError | LevelChange
+Event = (Violation | WarnInterval | GapClosed | TimeReset | OrderError | PersistenceError
+         | DelayExceeded | ShortInterval | LevelChange)
 
 
 @dataclass(frozen=True)
 class ChannelStatus:
     """Statistics of one channel's own stamps (intervals between its successive stamps).
 
-    ``messages`` counts every arrival, including duplicates and zero stamps. Interval fields
-    are None until the channel has two stamps; ``mean`` is exact, ``p99`` within the
+    ``messages`` counts every arrival, including duplicates, zero stamps and rejected
+    (future / stale) stamps. Interval fields are None until the channel has two stamps;
+    ``mean`` is exact, ``p99`` within the
     :class:`~mati_monitor.monitor.quantiles.QuantileSketch` tolerance (1 %).
+    ``max_delay_ns`` is the largest receive time minus stamp of its valid messages (None
+    before any).
     """
 
     name: str
@@ -174,6 +227,9 @@ class ChannelStatus:
     max_interval_ns: int | None
     mean_interval_ns: float | None
     p99_interval_ns: float | None
+    future_stamps: int = 0
+    stale_stamps: int = 0
+    max_delay_ns: int | None = None
 
 
 @dataclass(frozen=True)
@@ -187,6 +243,15 @@ class LoopStatus:
     ``now_ns`` that :meth:`~mati_monitor.monitor.LoopMonitor.check_deadline` has not reported
     yet. ``since_last_ns`` is ``now_ns`` minus the newest stamp (negative if the clock lags
     the stamps).
+
+    ``warnings`` counts every WARN event: ``warn_intervals`` (near misses) + ``order_errors``
+    + ``persistence_errors`` + ``delay_warnings`` + ``short_intervals``. ``future_stamps`` /
+    ``stale_stamps`` count rejected stamps (not WARN events). ``started`` is False while
+    ``start_when_all_channels`` waits for the channels in ``waiting_for``. ``observed_n`` is
+    1 + the most transmissions of other nodes between two of one node's (open runs
+    included), None before every node has sent. Delays (receive time minus stamp, ns) are
+    over the valid messages; ``p99_delay_ns`` is within 1 % (negative delays, a stamp
+    ahead of its receive time within the tolerance, count as 0 there).
     """
 
     name: str
@@ -212,6 +277,18 @@ class LoopStatus:
     order_errors: int
     buffered: int
     channels: tuple[ChannelStatus, ...]
+    started: bool = True
+    waiting_for: tuple[str, ...] = ()
+    future_stamps: int = 0
+    stale_stamps: int = 0
+    warn_intervals: int = 0
+    persistence_errors: int = 0
+    delay_warnings: int = 0
+    short_intervals: int = 0
+    observed_n: int | None = None
+    last_delay_ns: int | None = None
+    max_delay_ns: int | None = None
+    p99_delay_ns: float | None = None
 
     def as_dict(self) -> dict[str, object]:
         """Return the status as plain JSON-ready data (``level`` by name, channels as dicts)."""
@@ -233,6 +310,11 @@ class ChannelSnapshot:
     duplicates: int
     zero_stamps: int
     intervals: SketchSnapshot
+    slot: int
+    future_stamps: int
+    stale_stamps: int
+    max_delay_ns: int | None
+    seen: bool
 
 
 @dataclass(frozen=True)
@@ -278,6 +360,28 @@ class MonitorSnapshot:
     intervals : SketchSnapshot
         The interval statistics of the merged sequence.
     channels : tuple of ChannelSnapshot
+    started : bool
+        Measuring has started (``start_when_all_channels``).
+    future_stamps, stale_stamps, warn_intervals, persistence_errors, delay_warnings, \
+short_intervals : int
+        Counts, as in :class:`LoopStatus`.
+    newest_base_ns : int or None
+        ``min(stamp, receive time)`` of the newest stamp: the silence deadline is this plus
+        the MATI.
+    open_nodes : int
+        Bit set of the node slots of the open (last) transmission, 0 once closed.
+    open_channels : tuple of int
+        The channels that carried it, in arrival order.
+    since : tuple of int or None
+        Per node slot, the transmissions since the node last sent (None before the first
+        transmission of the sequence).
+    max_run : int
+        The most of those counts ever reached.
+    sent_nodes : int
+        Bit set of the node slots that have transmitted.
+    last_delay_ns, max_delay_ns : int or None
+    delays : SketchSnapshot
+        The delay statistics.
     """
 
     level: Level
@@ -298,7 +402,7 @@ class MonitorSnapshot:
     error_until_ns: int | None
     warn_until_ns: int | None
     last_error: Violation | GapClosed | None
-    last_warn: WarnInterval | OrderError | None
+    last_warn: WarnEvent | None
     silence_reported_for_ns: int | None
     gaps_pending: tuple[int, ...]
     rr_position: int | None
@@ -308,3 +412,19 @@ class MonitorSnapshot:
     arrival_count: int
     intervals: SketchSnapshot
     channels: tuple[ChannelSnapshot, ...]
+    started: bool
+    future_stamps: int
+    stale_stamps: int
+    warn_intervals: int
+    persistence_errors: int
+    delay_warnings: int
+    short_intervals: int
+    newest_base_ns: int | None
+    open_nodes: int
+    open_channels: tuple[int, ...]
+    since: tuple[int, ...] | None
+    max_run: int
+    sent_nodes: int
+    last_delay_ns: int | None
+    max_delay_ns: int | None
+    delays: SketchSnapshot

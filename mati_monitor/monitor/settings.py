@@ -40,6 +40,29 @@ class MonitorSettings:
         channel's node must appear in it and every entry must have a channel.
     reorder_capacity : int
         Most arrivals held in the reorder buffer, >= 1 (bounds its memory).
+    stamp_tolerance_ns : int or None
+        How far a stamp may lie ahead of or behind its receive time, >= 0; a stamp further
+        off is a *future* / *stale* stamp, counted and not used (issue 13). None (default)
+        means ``mati_ns``.
+    start_when_all_channels : bool
+        True (default): the loop stays ``STALE`` (no transmission, no violation) until every
+        channel has delivered a first valid message; measuring starts at the message that
+        completes the set.
+    persistent_n : int or None
+        Protocol persistent N (every node transmits at least once in any N consecutive
+        transmissions, N >= the number of nodes): a node silent for N transmissions latches
+        ``WARN`` (:class:`~mati_monitor.monitor.PersistenceError`). None: not checked
+        (``observed_n`` is reported for every loop).
+    max_delay_ns : int or None
+        A delay (receive time minus stamp) above it latches ``WARN``
+        (:class:`~mati_monitor.monitor.DelayExceeded`, cause ``'max_delay'``), >= 0; None
+        (default): delays are only reported.
+    mad_ns : int or None
+        The maximum allowable delay of the certificate (discrete method with ``mad``): a
+        delay above it latches ``WARN`` (cause ``'mad'``), >= 0.
+    h_min_ns : int or None
+        The minimum interval of the certificate (discrete method): a shorter interval
+        latches ``WARN`` (:class:`~mati_monitor.monitor.ShortInterval`), > 0.
 
     Raises
     ------
@@ -54,6 +77,12 @@ class MonitorSettings:
     reset_threshold_ns: int | None = None
     rr_order: tuple[int, ...] | None = None
     reorder_capacity: int = 10_000
+    stamp_tolerance_ns: int | None = None
+    start_when_all_channels: bool = True
+    persistent_n: int | None = None
+    max_delay_ns: int | None = None
+    mad_ns: int | None = None
+    h_min_ns: int | None = None
 
     def __post_init__(self) -> None:
         if not is_int(self.mati_ns) or self.mati_ns <= 0:
@@ -74,6 +103,17 @@ class MonitorSettings:
         elif not is_int(self.reset_threshold_ns) or self.reset_threshold_ns <= 0:
             raise ConfigError('monitor reset_threshold_ns must be an integer > 0, found '
                               f'{self.reset_threshold_ns!r}')
+        if self.stamp_tolerance_ns is None:
+            object.__setattr__(self, 'stamp_tolerance_ns', self.mati_ns)
+        for field, low in (('stamp_tolerance_ns', 0), ('max_delay_ns', 0), ('mad_ns', 0),
+                           ('h_min_ns', 1), ('persistent_n', 1)):
+            value = getattr(self, field)
+            if value is not None and (not is_int(value) or value < low):
+                raise ConfigError(f'monitor {field} must be an integer >= {low} or None, '
+                                  f'found {value!r}')
+        if not isinstance(self.start_when_all_channels, bool):
+            raise ConfigError('monitor start_when_all_channels must be a bool, found '
+                              f'{self.start_when_all_channels!r}')
         if self.rr_order is not None:
             order = tuple(self.rr_order)
             if not order or not all(is_int(node) and node >= 0 for node in order):
@@ -112,13 +152,19 @@ class ChannelLike(Protocol):
 class ChannelState:
     """Mutable state of one channel of a running monitor (internal to the monitor)."""
 
-    __slots__ = ('name', 'node', 'rr_pos', 'last_stamp', 'last_interval', 'messages',
-                 'duplicates', 'zero_stamps', 'sketch')
+    __slots__ = ('name', 'node', 'rr_pos', 'slot', 'last_stamp', 'last_interval', 'messages',
+                 'duplicates', 'zero_stamps', 'future_stamps', 'stale_stamps', 'max_delay',
+                 'seen', 'sketch')
 
-    def __init__(self, name: str, node: int, rr_pos: int | None) -> None:
+    def __init__(self, name: str, node: int, rr_pos: int | None, slot: int) -> None:
         self.name = name
         self.node = node
         self.rr_pos = rr_pos
+        self.slot = slot  # the node's bit in a transmission's node set (= rr_pos with RR)
+        self.future_stamps = 0
+        self.stale_stamps = 0
+        self.max_delay = None
+        self.seen = False  # a first valid message arrived (start_when_all_channels)
         self.last_stamp = None
         self.last_interval = None
         self.messages = 0
@@ -144,13 +190,15 @@ def make_channels(name: str, channels: Sequence[ChannelLike],
     Returns
     -------
     list of ChannelState
-        In the order of ``channels``, each with its node's position in ``rr_order``.
+        In the order of ``channels``, each with its node's position in ``rr_order`` and its
+        node's *slot*: the position in ``rr_order``, else in the sorted distinct nodes.
 
     Raises
     ------
     ConfigError
         For a bad name or settings, an empty or duplicated channel list, a bad node, or a
-        round-robin order that does not match the channels' nodes.
+        round-robin order that does not match the channels' nodes, or a ``persistent_n``
+        below the number of nodes.
     """
     if not isinstance(name, str) or not name:
         raise ConfigError(f'loop name must be a non-empty string, found {name!r}')
@@ -176,4 +224,10 @@ def make_channels(name: str, channels: Sequence[ChannelLike],
             raise ConfigError(f'loop {name!r}: rr_order {list(rr)} does not match the '
                               f'channel nodes {sorted(nodes)}')
         position = {node: pos for pos, node in enumerate(rr)}
-    return [ChannelState(chan.name, chan.node, position.get(chan.node)) for chan in channels]
+    nodes = rr if rr is not None else tuple(sorted({chan.node for chan in channels}))
+    if settings.persistent_n is not None and settings.persistent_n < len(nodes):
+        raise ConfigError(f'loop {name!r}: persistent_n {settings.persistent_n} is below the '
+                          f'number of nodes {len(nodes)} (every node must fit in N)')
+    slot = {node: number for number, node in enumerate(nodes)}
+    return [ChannelState(chan.name, chan.node, position.get(chan.node), slot[chan.node])
+            for chan in channels]
