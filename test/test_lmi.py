@@ -1,13 +1,19 @@
 """The LMI certificate (eq_lmi): the paper's Table 1, the checks, and the k search."""
 
 import dataclasses
+import math
+from fractions import Fraction
+from pathlib import Path
 
 import numpy as np
 import pytest
 
+from mati_monitor.certify.bound import mati_bound
 from mati_monitor.certify.engine import certify, recheck
 from mati_monitor.certify.lmi import LmiProgram, check_numeric, lmi_matrix, prove_exact
 from mati_monitor.certify.model import load_model
+
+CONFIG = Path(__file__).resolve().parent.parent / 'config'
 
 # Table tab_lin of Hertneck & Allgoewer (2021): delta, tau baseline (k = 0), tau Corollary 1.
 TABLE_1 = [(2.0, 0.044, 0.0536), (1.0, 0.0743, 0.1071), (0.5, 0.1071, 0.2141),
@@ -76,7 +82,9 @@ def test_perturbed_P_is_rejected(example2):
     for bad in (0.5 * P, P + np.diag([0.0, 0.3]), -P, P + np.array([[0, 5.0], [5.0, 0]])):
         assert check_numeric(model.loop, model.protocol, bad, gamma2, 0.5, 0.2) is None
         forged = dataclasses.replace(point, certificate=dict(point.certificate, P=bad.tolist()))
-        assert prove_exact(model.loop, model.protocol, forged, 0.2).verified == 'numeric'
+        # A proof that fails is never left 'numeric' (issue 10 §5): the point fails.
+        proved = prove_exact(model.loop, model.protocol, forged, 0.2)
+        assert proved.verified == 'failed' and proved.mati_s == 0.0 and not proved.ok
     # A gamma below the optimum cannot be certified either.
     assert check_numeric(model.loop, model.protocol, P, 0.9 * gamma2, 0.5, 0.2) is None
     assert prove_exact(model.loop, model.protocol, point, 0.2).verified == 'exact'
@@ -187,3 +195,62 @@ def test_F_zero_is_proved_exactly():
     model = parse_model(doc, 'f0.yaml')
     result = certify(model).results[0]
     assert result.improved.L == 0.0 and result.verified == 'exact'
+
+
+# -- issue 10 §5: an exact proof that fails is never reported ---------------------------------
+@pytest.mark.parametrize('forge', ['L_halved', 'gamma2_times_0.9'])
+def test_failed_exact_proof_is_failed_not_numeric(forge):
+    """Example 2 at k = 0.5, delta = 0.5: the old code kept these numeric (tau 0.14859)."""
+    model = load_model(CONFIG / 'example2_tod.yaml')
+    prog = LmiProgram(model.loop, model.protocol)
+    point = prog.solve(0.5, 0.5)
+    assert point.verified == 'numeric' and prog.prove(point, 0.5).verified == 'exact'
+    if forge == 'L_halved':
+        forged = dataclasses.replace(point, L=point.L / 2,
+                                     mati_s=mati_bound(point.gamma, point.L / 2,
+                                                       model.protocol.lam))
+    else:
+        g2 = 0.9 * point.certificate['gamma2']
+        forged = dataclasses.replace(point, gamma=math.sqrt(g2),
+                                     certificate=dict(point.certificate, gamma2=g2),
+                                     mati_s=mati_bound(math.sqrt(g2), point.L,
+                                                       model.protocol.lam))
+    assert forged.mati_s > point.mati_s
+    proved = prog.prove(forged, 0.5)
+    assert proved.verified == 'failed' and proved.mati_s == 0.0
+    # and a stored certificate claiming 'exact' with these values fails its recheck
+    stored = dataclasses.replace(forged, verified='exact')
+    assert prog.recheck(stored, 0.5).verified == 'failed'
+
+
+def test_engine_never_reports_a_point_whose_proof_failed(monkeypatch):
+    """When the best k's proof fails, the engine reports the next proved k, or no MATI."""
+    from mati_monitor.certify import engine
+    model = load_model(CONFIG / 'example2_tod.yaml')
+    backend = LmiProgram(model.loop, model.protocol)
+    proved_ks = []
+    real_prove = backend.prove
+
+    def prove_fails_for_the_best(point, delta):
+        proved_ks.append(point.k)
+        if len(proved_ks) == 1:      # the best point: its proof fails
+            return dataclasses.replace(point, verified='failed', mati_s=0.0)
+        return real_prove(point, delta)
+
+    monkeypatch.setattr(backend, 'prove', prove_fails_for_the_best)
+    cert = engine.certify(model, (0.5,), backend=backend)
+    (result,) = cert.results
+    assert result.improved.verified == 'exact' and result.improved.k != proved_ks[0]
+    monkeypatch.setattr(backend, 'prove',
+                        lambda p, d: dataclasses.replace(p, verified='failed', mati_s=0.0))
+    cert = engine.certify(model, (0.5,), backend=backend)
+    assert not cert.results and 'no exact proof held' in cert.failures[0][1]
+
+
+def test_gamma_and_L_round_up():
+    model = load_model(CONFIG / 'example2_tod.yaml')
+    prog = LmiProgram(model.loop, model.protocol)
+    point = prog.solve(0.9, 0.1)
+    assert Fraction(point.gamma) ** 2 >= Fraction(point.certificate['gamma2'])
+    norm = float(np.linalg.norm(0.1 * model.loop.F, 2))
+    assert point.L > norm

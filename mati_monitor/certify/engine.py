@@ -16,6 +16,7 @@ from pathlib import Path
 from mati_monitor.certify.backend import Backend, backend_for
 from mati_monitor.certify.certificate import Certificate, DeltaResult, cache_dir, versions
 from mati_monitor.certify.model import Model
+from mati_monitor.certify.point import KPoint
 from mati_monitor.certify.search import search_k
 from mati_monitor.errors import CertificationError, ConfigError
 
@@ -24,6 +25,18 @@ __all__ = ['certify', 'recheck', 'cache_path', 'load_or_certify', 'require', 'DE
 
 DEFAULT_STEP = 1e-3
 DEFAULT_MAX_SOLVES = 60
+#: Points of a search whose exact proof is tried, best first, before a delta fails.
+PROOF_TRIES = 5
+
+
+def _best_proved(backend: Backend, points: Sequence[KPoint], delta: float) -> KPoint | None:
+    # A point whose proof fails is 'failed' (issue 10 §5: a failed proof is never reported as
+    # numeric); then the next best k is tried.
+    for point in sorted((p for p in points if p.ok), key=lambda p: -p.mati_s)[:PROOF_TRIES]:
+        proved = backend.prove(point, delta)
+        if proved.ok:
+            return proved
+    return None
 
 
 def certify(model: Model, deltas: Sequence[float] | None = None, method: str = 'adaptive',
@@ -67,7 +80,13 @@ def certify(model: Model, deltas: Sequence[float] | None = None, method: str = '
                                     f'{backend.name} gave no checked certificate for any k '
                                     f'tried (solver status: {", ".join(status)})'))
             continue
-        best = backend.prove(found.best, delta)
+        best = _best_proved(backend, found.points, delta)
+        if best is None:
+            failures.append((delta, f'no MATI can be certified for delta={delta:g}: the '
+                                    f'{backend.name} solutions passed the float check but '
+                                    f'no exact proof held for the best '
+                                    f'{PROOF_TRIES} k values'))
+            continue
         if base is not None and base.ok:
             base = best if base.k == best.k else backend.prove(base, delta)
         curve = tuple(sorted((p.k, p.mati_s if p.ok else 0.0) for p in found.points))

@@ -56,7 +56,7 @@ from mati_monitor.certify.point import KPoint, Verified
 from mati_monitor.certify.protocol import Protocol
 
 __all__ = ['LmiProgram', 'lmi_matrix', 'gain_bound_L', 'check_numeric', 'prove_exact',
-           'time_scale']
+           'time_scale', 'gamma_upper', 'PROVE_INFLATIONS']
 
 #: Relative inflations of gamma^2 tried, in order, until the LMI holds with a margin.
 INFLATIONS = (1e-7, 1e-6, 1e-5, 1e-4, 1e-3)
@@ -72,7 +72,17 @@ P_FLOOR = 1e-7
 #: program's time unit.
 LMI_SLACK = 1e-6
 #: Above this size (n_x + n_e) the exact proof is skipped: rational elimination gets slow.
+#: Only such a point stays 'numeric'; a point whose exact proof fails is 'failed'.
 EXACT_MAX_SIZE = 40
+#: Relative inflations of gamma^2 and L_k tried, after the point's own values, when the exact
+#: proof fails (the float check can pass where the exact one is a hair short).
+PROVE_INFLATIONS = (1e-9, 1e-7, 1e-5)
+
+
+def gamma_upper(gamma2: float) -> float:
+    """The next double above ``sqrt(gamma2)``: sqrt is correctly rounded, so this is
+    :math:`\\ge \\sqrt{\\gamma^2}` and the MATI (decreasing in gamma) can only shrink."""
+    return math.nextafter(math.sqrt(gamma2), math.inf)
 
 
 def time_scale(ncs: LinearNCS) -> float:
@@ -122,9 +132,13 @@ def lmi_matrix(ncs: LinearNCS, protocol: Protocol, P: np.ndarray, gamma2: float,
 
 
 def gain_bound_L(ncs: LinearNCS, protocol: Protocol, k: float) -> float:
-    """Return :math:`L_k` of eq. ``eq_L_lin``, rounded up by ``L_INFLATION``."""
+    """Return :math:`L_k` of eq. ``eq_L_lin``, rounded up by ``L_INFLATION`` and one ulp
+    (the float norm's error is far below ``L_INFLATION``; the exact proof checks it)."""
     norm = float(np.linalg.norm((1.0 - k) * ncs.F, 2)) if ncs.n_e else 0.0
-    return protocol.M_W / protocol.alpha_W * norm * (1.0 + L_INFLATION)
+    if norm == 0.0:
+        return 0.0
+    return math.nextafter(protocol.M_W / protocol.alpha_W * norm * (1.0 + L_INFLATION),
+                          math.inf)
 
 
 class LmiProgram:
@@ -208,7 +222,7 @@ class LmiProgram:
         checked = check_numeric(self.ncs, self.protocol, P, gamma2, k, delta)
         if checked is None:
             return KPoint(k, 0.0, None, L, status, Verified.FAILED, {'P': P.tolist()})
-        gamma = math.sqrt(checked)
+        gamma = gamma_upper(checked)
         return KPoint(k, mati_bound(gamma, L, self.protocol.lam), gamma, L, status,
                       Verified.NUMERIC, {'P': P.tolist(), 'gamma2': checked,
                                          'gamma2_solver': gamma2})
@@ -245,7 +259,7 @@ class LmiProgram:
                                 inflations=(0.0,) + INFLATIONS)
         if checked is None or L > point.L * (1 + 1e-9):
             return failed
-        gamma = checked ** 0.5
+        gamma = gamma_upper(checked)
         fresh = replace(point, gamma=gamma, L=L, verified=Verified.NUMERIC,
                         mati_s=mati_bound(gamma, L, self.protocol.lam),
                         certificate=dict(point.certificate, gamma2=checked))
@@ -277,23 +291,46 @@ def check_numeric(ncs: LinearNCS, protocol: Protocol, P: np.ndarray, gamma2: flo
 
 
 def prove_exact(ncs: LinearNCS, protocol: Protocol, point: KPoint, delta: float) -> KPoint:
-    """Try to turn a numerically checked point into an exact proof.
+    """Turn a numerically checked point into an exact proof, or fail it.
 
     Rebuilds :math:`-\\Lambda`, :math:`P` and
     :math:`(\\underline\\alpha_W L_k)^2 I - M_W^2 (1-k)^2 F^\\top F` in rational
-    arithmetic and requires each to be positive definite. Returns the point with
-    ``verified='exact'`` when all three hold, else unchanged.
+    arithmetic and requires each to be positive definite, first with the point's own
+    :math:`\\gamma^2` and :math:`L_k`, then with both inflated by each of
+    :data:`PROVE_INFLATIONS` (the MATI recomputed from the inflated values).
+
+    Returns
+    -------
+    KPoint
+        ``verified='exact'`` when a try holds; ``'failed'`` with ``mati_s = 0`` when none
+        does (a failed proof is never reported as ``'numeric'``); unchanged (``'numeric'``)
+        only when the loop is too large for an exact proof (:data:`EXACT_MAX_SIZE`).
     """
     if point.verified != Verified.NUMERIC or point.certificate is None:
         return point
     if ncs.n_x + ncs.n_e > EXACT_MAX_SIZE:
         return point
+    g2_float = float(point.certificate['gamma2'])
+    for eta in (0.0, *PROVE_INFLATIONS):
+        g2, L = (g2_float, point.L) if eta == 0.0 else (g2_float * (1.0 + eta),
+                                                        point.L * (1.0 + eta))
+        if _holds_exact(ncs, protocol, point.certificate['P'], g2, L, point.k, delta):
+            if eta == 0.0:
+                return replace(point, verified=Verified.EXACT)
+            gamma = gamma_upper(g2)
+            return replace(point, gamma=gamma, L=L, verified=Verified.EXACT,
+                           mati_s=mati_bound(gamma, L, protocol.lam),
+                           certificate=dict(point.certificate, gamma2=g2))
+    return replace(point, verified=Verified.FAILED, mati_s=0.0)
+
+
+def _holds_exact(ncs: LinearNCS, protocol: Protocol, P_rows, gamma2: float, L_k: float,
+                 k_float: float, delta: float) -> bool:
     A, E, C, F = (ncs.exact[key] for key in ('A', 'E', 'C', 'F'))
-    P = np.array([[Fraction(v) for v in row] for row in point.certificate['P']],
-                 dtype=object)
+    P = np.array([[Fraction(v) for v in row] for row in P_rows], dtype=object)
     P = (P + P.T) / 2
-    g2 = Fraction(point.certificate['gamma2'])
-    k = Fraction(point.k)
+    g2 = Fraction(gamma2)
+    k = Fraction(k_float)
     d2 = Fraction(repr(delta)) ** 2
     m2 = _m_w2_exact(protocol)
     a2 = Fraction(repr(protocol.alpha_W)) ** 2
@@ -302,9 +339,7 @@ def prove_exact(ncs: LinearNCS, protocol: Protocol, point: KPoint, delta: float)
     top_right = (C.T @ F) * (k * m2) + P @ E
     bottom = eye_e * (-a2 * (g2 - d2)) + (F.T @ F) * (m2 * k * k)
     neg_lam = -np.block([[top_left, top_right], [top_right.T, bottom]])
-    L = Fraction(point.L)
+    L = Fraction(L_k)
     l_gap = eye_e * (a2 * L * L) - (F.T @ F) * (m2 * (1 - k) ** 2)
-    if is_positive_definite_exact(P) and is_positive_definite_exact(neg_lam) \
-            and (ncs.n_e == 0 or not F.any() or is_positive_definite_exact(l_gap)):
-        return replace(point, verified=Verified.EXACT)
-    return point
+    return bool(is_positive_definite_exact(P) and is_positive_definite_exact(neg_lam)
+                and (ncs.n_e == 0 or not F.any() or is_positive_definite_exact(l_gap)))

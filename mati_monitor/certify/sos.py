@@ -230,8 +230,9 @@ class SosProgram:
         The float spectral norm is raised by ``L_INFLATION`` (as for the LMI path) so that
         rounding can only make the reported MATI smaller (eq. ``eq_bound`` decreases in L).
         """
-        return ((1.0 - k) * self.protocol.M_W * self.structure.G_norm / self.protocol.alpha_W
-                * (1.0 + L_INFLATION))
+        value = ((1.0 - k) * self.protocol.M_W * self.structure.G_norm / self.protocol.alpha_W
+                 * (1.0 + L_INFLATION))
+        return math.nextafter(value, math.inf) if value > 0.0 else 0.0
 
     # -- compile per delta ------------------------------------------------------------------
     def _compile(self, delta: float) -> _Compiled:
@@ -380,15 +381,18 @@ class SosProgram:
                            INFLATIONS)
 
     def prove(self, point: KPoint, delta: float) -> KPoint:
-        """Return ``point`` proved in exact arithmetic if it is only ``'numeric'``.
+        """Return ``point`` proved in exact arithmetic if it is only ``'numeric'``, else failed.
 
         :meth:`solve` already proves exactly when the Gram basis has at most
         :data:`EXACT_LIMIT` monomials; for larger ones this repeats the check of
-        :meth:`recheck` with the exact test forced (slow, but a proof).
+        :meth:`recheck` with the exact test forced (slow, but a proof), retrying with the
+        inflations of gamma in :data:`INFLATIONS`; ``verified='failed'`` if none holds.
         """
         if point.verified != Verified.NUMERIC:
             return point
-        return self._recheck(point, delta, force_exact=True)
+        # A failed proof is retried with gamma inflated (INFLATIONS); if none holds, the point
+        # is 'failed' (from _recheck), never left 'numeric'.
+        return self._recheck(point, delta, force_exact=True, inflations=(0.0, *INFLATIONS))
 
     def recheck(self, point: KPoint | None, delta: float) -> KPoint | None:
         """Check a stored SOS point again from its certificate alone (e.g. loaded from JSON).
@@ -411,7 +415,8 @@ class SosProgram:
             return replace(point, verified=Verified.FAILED, mati_s=0.0)
         return self._recheck(point, delta)
 
-    def _recheck(self, point: KPoint, delta: float, force_exact: bool = False) -> KPoint:
+    def _recheck(self, point: KPoint, delta: float, force_exact: bool = False,
+                 inflations: Sequence[float] = (0.0,)) -> KPoint:
         failed = replace(point, verified=Verified.FAILED, mati_s=0.0)
         cert = point.certificate
         try:
@@ -431,7 +436,7 @@ class SosProgram:
             gram_v = np.array(gram['Q_V'], dtype=float)
             gamma = float(cert['gamma_checked']) / omega
             fresh = self._point(point.k, delta, point.status, coef_f, grams, gram_v, gamma,
-                                (0.0,), force_exact)
+                                inflations, force_exact)
         except (TypeError, KeyError, ValueError, IndexError):
             return failed
         if not fresh.ok:
