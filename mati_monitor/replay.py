@@ -12,15 +12,28 @@ A BAG is a ``.mcap`` file or a rosbag2 directory (``metadata.yaml`` plus ``.mcap
 just ``.mcap`` files such as the node's ``record: all`` split files); several BAGs are read
 one after the other as one stream. The node's own evidence files are bags like any other.
 
-What replay cannot see
-----------------------
-A bag holds messages, not the clock between them: a silence after the last message of a bag
-is not reported (the node's watchdog reports it once it exceeds the MATI). A silence inside
-the bag is one violation here as in the node, where it is found by the clock and the closing
-message then only records its length.
+The end of the bag
+------------------
+The node's watchdog reports a silence as soon as it exceeds the MATI, without waiting for the
+next message. Replay does the same at the end of the recording: the end of the bag is the
+largest log time of any message in the bags (any topic, e.g. the node's own ``/mati_status``
+in an evidence file), and a loop whose newest transmission is more than its MATI before it
+gets a final *silence* violation (``end_of_bag='silence'``, the default, as the node).
+``end_of_bag='ignore'`` leaves it out (a bag cut short on purpose). A silence inside the bag
+is one violation here as in the node, where it is found by the clock and the closing message
+then only records its length.
 
-The command line (``mati replay``) is :mod:`mati_monitor.cli.replay`; its plot is
-:func:`mati_monitor.cli.plots.plot_replay`.
+Live records
+------------
+The node's evidence files (and ``record: all`` files) carry one ``mati_violation`` record per
+violation it reported. Replay matches them to its own violations by the stamp of the
+transmission before the gap (the same in both) and explains each one it does not find
+(:meth:`LoopReplay.live_comparison`); the verdict (:func:`verdict`) is not OK while a live
+record is unexplained by the bag.
+
+The report, the verdict and the exit-code policy are in :mod:`mati_monitor.replay_report`
+(re-exported here); the command line (``mati replay``) is :mod:`mati_monitor.cli.replay`; its
+plot is :func:`mati_monitor.cli.plots.plot_replay`.
 """
 
 import math
@@ -36,20 +49,28 @@ from mati_monitor.bag import VIOLATION_METADATA, open_bag
 from mati_monitor.errors import BagError, ConfigError, MatiError
 from mati_monitor.loops import STAMP_SOURCES, LoopConfig, monitor_for
 from mati_monitor.monitor import LoopStatus, Violation
-from mati_monitor.plan import LoopPlan, plan_loop
+from mati_monitor.plan import LoopPlan, mati_for_observed_n, plan_loop
+from mati_monitor.replay_report import (
+    TABLE_VIOLATIONS,
+    LiveComparison,
+    Verdict,
+    compare_live,
+    format_report,
+    report_json,
+    verdict,
+)
 from mati_monitor.units import (
     NS_PER_S,
-    format_interval_exact,
-    format_seconds,
-    format_stamp_exact,
     seconds,
 )
 
-__all__ = ['ReplayViolation', 'LoopReplay', 'replay_bags', 'check_coverage', 'format_report',
-           'report_json', 'json_safe', 'TABLE_VIOLATIONS']
+__all__ = ['ReplayViolation', 'LoopReplay', 'LiveComparison', 'Verdict', 'replay_bags',
+           'check_coverage', 'verdict', 'format_report', 'report_json', 'json_safe',
+           'TABLE_VIOLATIONS', 'END_OF_BAG']
 
-#: Violations listed per loop in the table (all of them are in ``--json``).
-TABLE_VIOLATIONS = 20
+#: ``end_of_bag``: a loop silent for more than its MATI at the end of the bag is a
+#: violation (``silence``, as the node's watchdog), or is not checked (``ignore``).
+END_OF_BAG = ('silence', 'ignore')
 
 
 @dataclass(frozen=True)
@@ -65,7 +86,11 @@ class ReplayViolation:
     interval_ns : int
         ``stamp_ns - prev_stamp_ns`` (> the MATI).
     topic, prev_topic : str
-        The channels of the two transmissions.
+        The channels of the two transmissions (``topic`` is ``''`` for a silence).
+    kind : {'interval', 'silence'}
+        ``'silence'``: the loop was silent from ``prev_stamp_ns`` to the end of the bag for
+        ``interval_ns`` (> the MATI); ``stamp_ns`` is then its deadline ``prev_stamp_ns +
+        MATI``, as the node reports it.
     """
 
     stamp_ns: int
@@ -73,6 +98,7 @@ class ReplayViolation:
     interval_ns: int
     topic: str
     prev_topic: str
+    kind: str = 'interval'
 
     @property
     def stamp_s(self) -> float:
@@ -86,7 +112,8 @@ class ReplayViolation:
 
     def as_dict(self) -> dict[str, object]:
         """JSON-ready facts (``stamp_s``, ``interval_s``, ``topic`` and the exact ns)."""
-        return {'stamp_s': self.stamp_s, 'interval_s': self.interval_s, 'topic': self.topic,
+        return {'stamp_s': self.stamp_s, 'interval_s': self.interval_s,
+                'topic': self.topic or None, 'kind': self.kind,
                 'stamp_ns': self.stamp_ns, 'interval_ns': self.interval_ns,
                 'prev_stamp_ns': self.prev_stamp_ns, 'prev_topic': self.prev_topic}
 
@@ -112,10 +139,19 @@ class LoopReplay:
     recorded_violations : int
         ``mati_violation`` records of this loop in the bags (the node's evidence files and
         ``record: all`` files carry one per violation it reported, silences included).
+    live : LiveComparison
+        Those records against this replay's violations.
+    end_of_bag : {'silence', 'ignore'}
+        How the end of the bag was treated.
+    end_ns : int or None
+        The end of the bag (largest log time of any message), None without messages.
     timeline_ns : numpy.ndarray
         Stamps of the merged transmissions, in order (for the plot; not compared).
     timeline_exact : bool
         False for loops with a reorder window, whose timeline is the sorted stamps.
+    timeline_nodes : numpy.ndarray
+        The network node of each timeline stamp (its first channel's node), for the plot;
+        empty when ``timeline_exact`` is False.
     """
 
     plan: LoopPlan
@@ -128,6 +164,11 @@ class LoopReplay:
     timeline_ns: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64),
                                     compare=False, repr=False)
     timeline_exact: bool = True
+    live: LiveComparison = field(default_factory=LiveComparison)
+    end_of_bag: str = 'silence'
+    end_ns: int | None = None
+    timeline_nodes: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.intp),
+                                       compare=False, repr=False)
 
     @property
     def name(self) -> str:
@@ -139,9 +180,35 @@ class LoopReplay:
         """The MATI checked against, in ns."""
         return self.plan.mati_ns
 
+    @property
+    def delays_measured(self) -> bool:
+        """Whether delays exist: header stamps (with ``stamp: receive`` the delay is 0)."""
+        return self.stamp == 'header'
+
+    @property
+    def mati_observed_s(self) -> float | None:
+        """The certified MATI for the persistence observed in the bag (None: unknown)."""
+        return mati_for_observed_n(self.plan, self.status.observed_n)
+
+    @property
+    def assumption_errors(self) -> dict[str, int]:
+        """Counts of events that break an assumption of the certificate (not near misses).
+
+        RR order and persistence errors (the protocol), delays above ``max_delay_s`` or the
+        certificate's MAD, intervals below its h_min, and stamps rejected as future or stale
+        (the clock assumption of ``stamp: header``).
+        """
+        status = self.status
+        return {'order_errors': status.order_errors,
+                'persistence_errors': status.persistence_errors,
+                'delay_warnings': status.delay_warnings,
+                'short_intervals': status.short_intervals,
+                'future_stamps': status.future_stamps, 'stale_stamps': status.stale_stamps}
+
     def as_dict(self) -> dict[str, object]:
         """JSON-ready summary: the keys of ``--json`` for one loop."""
         status = self.status
+        delays = self.delays_measured
         return {
             'name': self.name,
             'mati_s': self.plan.mati_s,
@@ -169,8 +236,26 @@ class LoopReplay:
             'resets': status.resets,
             'order_errors': status.order_errors,
             'recorded_violations': self.recorded_violations,
+            'max_delay_s': seconds(status.max_delay_ns) if delays else None,
+            'p99_delay_s': seconds(status.p99_delay_ns) if delays else None,
+            'observed_N': status.observed_n,
+            'mati_observed_s': self.mati_observed_s,
+            'protocol_checked': self.plan.protocol_checked,
+            'persistent_N': self.plan.persistent_n,
+            'warn_intervals': status.warn_intervals,
+            'persistence_errors': status.persistence_errors,
+            'delay_warnings': status.delay_warnings,
+            'short_intervals': status.short_intervals,
+            'future_stamps': status.future_stamps,
+            'stale_stamps': status.stale_stamps,
+            'end_of_bag': self.end_of_bag,
+            'end_of_bag_s': seconds(self.end_ns),
+            'live': self.live.as_dict(),
             'channels': [{'topic': chan.name, 'node': chan.node, 'messages': chan.messages,
-                          'max_interval_s': seconds(chan.max_interval_ns)}
+                          'max_interval_s': seconds(chan.max_interval_ns),
+                          'max_delay_s': seconds(chan.max_delay_ns) if delays else None,
+                          'future_stamps': chan.future_stamps,
+                          'stale_stamps': chan.stale_stamps}
                          for chan in status.channels],
         }
 
@@ -220,7 +305,8 @@ def _describe(paths: Sequence[Path]) -> str:
 def replay_bags(
     bag_paths: Sequence[str | os.PathLike], loops: Sequence[LoopConfig], *,
     stamp: str | None = None, use_cache: bool = True, plans: Sequence[LoopPlan] | None = None,
-    progress: Callable[[int, int, str], None] | None = None,
+    progress: Callable[[int, int, str], None] | None = None, end_of_bag: str = 'silence',
+    on_skip: Callable[[str], None] | None = None,
 ) -> tuple[LoopReplay, ...]:
     """Replay bags through the monitor core, loop by loop.
 
@@ -238,37 +324,43 @@ def replay_bags(
         The loops' plans when already made (one per loop, same order).
     progress : callable, optional
         ``progress(done, total, label)`` in messages, while reading.
+    end_of_bag : {'silence', 'ignore'}
+        ``'silence'`` (default, as the node's watchdog): a loop whose newest transmission is
+        more than its MATI before the end of the bag (the largest log time of any message
+        in the bags) gets a final silence violation; ``'ignore'``: not checked.
+    on_skip : callable, optional
+        When given, a loop none of whose topics is in any bag (e.g. the other loop of the
+        node's config, replaying an evidence file of one loop) is skipped and
+        ``on_skip(note)`` called with one line; without it such a loop is an error. A loop
+        with only some of its topics in the bags is always an error.
 
     Returns
     -------
     tuple of LoopReplay
-        One per loop, in config order.
+        One per loop checked, in config order.
 
     Raises
     ------
     BagError
-        For a missing, corrupt or truncated bag, a topic of a loop that no bag has, or a
-        header stamp asked of a type without a header.
+        For a missing, corrupt or truncated bag, a topic of a loop that no bag has (see
+        ``on_skip``), no loop left to check, or a header stamp asked of a type without a
+        header.
     ConfigError
-        For a bad stamp source or loop setting.
+        For a bad stamp source, ``end_of_bag`` or loop setting.
     """
     if stamp is not None and stamp not in STAMP_SOURCES:
         raise ConfigError(f'stamp must be header or receive, found {stamp!r}')
+    if end_of_bag not in END_OF_BAG:
+        raise ConfigError(f'end_of_bag must be silence or ignore, found {end_of_bag!r}')
     paths = [Path(path) for path in bag_paths]
     if not paths:
         raise ConfigError('no bag given')
     if plans is None:
         plans = [plan_loop(loop, use_cache=use_cache) for loop in loops]
-    sources = [_stamp_source(loop, stamp) for loop in loops]
     bags = _open_bags(paths)
     try:
-        for loop in loops:
-            for chan in loop.channels:
-                if not any(chan.topic in bag.topics for bag in bags):
-                    present = sorted({name for bag in bags for name in bag.topics})
-                    raise BagError(f'{_describe(paths)}: no topic {chan.topic} of loop '
-                                   f'{loop.name} (the bag has '
-                                   f'{", ".join(present) or "no topics"})')
+        loops, plans = _present_loops(bags, paths, list(loops), list(plans), on_skip)
+        sources = [_stamp_source(loop, stamp) for loop in loops]
         # One pass per bag and stamp source over the topics of all loops that use it.
         wanted = {source: list(dict.fromkeys(chan.topic for loop, src in zip(loops, sources,
                                                                                strict=True)
@@ -294,16 +386,42 @@ def replay_bags(
                 _check_counts(bag, path, arrivals)
                 reads[source].append(arrivals)
         recorded = _recorded_violations(bags, paths)
+        ends = [_guarded(path, bag.end_time_ns) for bag, path in zip(bags, paths, strict=True)]
     finally:
         for bag in bags:
             bag.close()
+    ends = [end for end in ends if end is not None]
+    end_ns = max(ends) if ends else None
     results = []
     for loop, plan, source in zip(loops, plans, sources, strict=True):
         if progress is not None:
             progress(total, total, f'replay: checking {loop.name}')
         results.append(_check_loop(loop, plan, source, reads[source],
-                                   recorded.get(loop.name, 0)))
+                                   recorded.get(loop.name, []), end_of_bag, end_ns))
     return tuple(results)
+
+
+def _present_loops(bags: Sequence, paths: Sequence[Path], loops: list, plans: list,
+                   on_skip: Callable[[str], None] | None) -> tuple[list, list]:
+    """The loops (and plans) to check: refuse a missing topic, or skip an absent loop."""
+    present = sorted({name for bag in bags for name in bag.topics})
+    kept_loops, kept_plans = [], []
+    for loop, plan in zip(loops, plans, strict=True):
+        missing = [chan.topic for chan in loop.channels
+                   if not any(chan.topic in bag.topics for bag in bags)]
+        if missing and on_skip is not None and len(missing) == len(loop.channels):
+            on_skip(f'loop {loop.name} skipped: none of its topics '
+                    f'({", ".join(missing)}) is in {_describe(paths)}')
+            continue
+        if missing:
+            raise BagError(f'{_describe(paths)}: no topic {missing[0]} of loop {loop.name} '
+                           f'(the bag has {", ".join(present) or "no topics"})')
+        kept_loops.append(loop)
+        kept_plans.append(plan)
+    if not kept_loops:
+        raise BagError(f'{_describe(paths)}: no topic of any loop of the config (the bag has '
+                       f'{", ".join(present) or "no topics"})')
+    return kept_loops, kept_plans
 
 
 def _check_counts(bag, path: Path, arrivals) -> None:
@@ -326,17 +444,17 @@ def _count(bag, topics: Sequence[str]) -> int:
     return sum(count or 0 for count in counts)
 
 
-def _recorded_violations(bags: Sequence, paths: Sequence[Path]) -> dict[str, int]:
-    counts: dict[str, int] = {}
+def _recorded_violations(bags: Sequence, paths: Sequence[Path]) -> dict[str, list]:
+    """Per loop, the ``mati_violation`` records of the bags (key-value mappings)."""
+    records: dict[str, list] = {}
     for bag, path in zip(bags, paths, strict=True):
         for _, record in _guarded(path, lambda b=bag: b.metadata(VIOLATION_METADATA)):
-            loop = record.get('loop', '')
-            counts[loop] = counts.get(loop, 0) + 1
-    return counts
+            records.setdefault(record.get('loop', ''), []).append(record)
+    return records
 
 
 def _check_loop(loop: LoopConfig, plan: LoopPlan, source: str, reads: list,
-                recorded: int) -> LoopReplay:
+                recorded: list, end_of_bag: str, end_ns: int | None) -> LoopReplay:
     """Merge the loop's channels from every read (in bag order) and run the monitor."""
     channel_of = {chan.topic: index for index, chan in enumerate(loop.channels)}
     stamps, chans, recv = [], [], []
@@ -360,23 +478,35 @@ def _check_loop(loop: LoopConfig, plan: LoopPlan, source: str, reads: list,
     stamps = np.concatenate(stamps) if stamps else empty
     chans = np.concatenate(chans) if chans else empty
     recv = np.concatenate(recv) if recv else empty
-    monitor = monitor_for(loop, plan.mati_ns, plan.protocol)
+    monitor = monitor_for(plan)
     exact = monitor.settings.reorder_window_ns == 0
     used = np.zeros(stamps.size, dtype=bool) if exact else None
     events = monitor.observe_many(stamps, chans, recv, used=used) + monitor.flush()
+    newest = monitor.newest_ns
+    now = newest if newest is not None else 0
+    if end_of_bag == 'silence' and end_ns is not None:
+        # As the node's watchdog at the last moment the recording saw (the receive clock,
+        # which is the stamp clock of the loop).
+        events += monitor.check_deadline(end_ns)
+        now = max(now, end_ns)
     violations = tuple(
         ReplayViolation(event.stamp_ns, event.prev_stamp_ns, event.interval_ns,
-                        event.channel, event.prev_channel)
+                        event.channel or '', event.prev_channel, event.kind)
         for event in events if isinstance(event, Violation))
-    newest = monitor.newest_ns
-    status = monitor.status(newest if newest is not None else 0)
+    status = monitor.status(now)
     if exact:
         timeline = stamps[used]
+        node_of = np.array([chan.node for chan in loop.channels], dtype=np.intp)
+        timeline_nodes = node_of[chans[used]] if chans.size else np.zeros(0, dtype=np.intp)
     else:
         timeline = np.unique(stamps[stamps > 0])
+        timeline_nodes = np.zeros(0, dtype=np.intp)
+    live = compare_live(recorded, violations, int(timeline[0]) if timeline.size else None,
+                         newest, end_of_bag)
     return LoopReplay(plan=plan, stamp=source, messages=int(stamps.size), malformed=malformed,
-                      status=status, violations=violations, recorded_violations=recorded,
-                      timeline_ns=timeline, timeline_exact=exact)
+                      status=status, violations=violations, recorded_violations=len(recorded),
+                      timeline_ns=timeline, timeline_exact=exact, live=live,
+                      end_of_bag=end_of_bag, end_ns=end_ns, timeline_nodes=timeline_nodes)
 
 
 def check_coverage(results: Sequence[LoopReplay]) -> list[str]:
@@ -411,91 +541,6 @@ def check_coverage(results: Sequence[LoopReplay]) -> list[str]:
     if empty:
         raise BagError('; '.join(empty))
     return warnings
-
-
-# --------------------------------------------------------------------------------------------
-# Output
-
-
-def _provenance(plan: LoopPlan) -> str:
-    if plan.method == 'fixed':
-        return 'fixed in the config, not certified here'
-    delta = f'delta {plan.delta:g}, ' if plan.delta is not None else ''
-    return f'{delta}{plan.method}, verified {plan.verified}, certificate {plan.origin}'
-
-
-def format_report(results: Sequence[LoopReplay], bag_paths: Sequence[str | os.PathLike],
-                  limit: int = TABLE_VIOLATIONS) -> str:
-    """Return the text report: a block per loop and a verdict line.
-
-    Parameters
-    ----------
-    results : sequence of LoopReplay
-    bag_paths : sequence of path
-        The bags, named in the heading.
-    limit : int
-        Violations listed per loop; the rest are counted in a ``... and N more`` line.
-    """
-    names = ', '.join(str(path) for path in bag_paths)
-    lines = [f'replay of {names}']
-    total = 0
-    for result in results:
-        status = result.status
-        mati = result.plan.mati_s
-        total += len(result.violations)
-        topics = ', '.join(chan.topic for chan in result.plan.config.channels)
-        lines.append('')
-        lines.append(f'loop {result.name}: MATI {mati:.6g} s ({_provenance(result.plan)})')
-        lines.append(f'  topics {topics}; stamp {result.stamp}')
-        extras = [f'{value} {label}' for value, label in (
-            (status.duplicates, 'duplicate(s)'), (status.late, 'late'),
-            (status.zero_stamps, 'zero stamp(s)'), (result.malformed, 'malformed'),
-            (status.resets, 'clock reset(s)'), (status.order_errors, 'order error(s)'))
-            if value]
-        lines.append(f'  messages {result.messages}, transmissions {status.transmissions}'
-                     + (f' ({", ".join(extras)})' if extras else ''))
-        ratio = '' if status.worst_ratio is None else f' = {status.worst_ratio:.3g} x MATI'
-        lines.append(f'  interval max {format_seconds(status.max_interval_ns, 6)} s{ratio}, '
-                     f'p99 {format_seconds(status.p99_interval_ns, 6)} s, '
-                     f'mean {format_seconds(status.mean_interval_ns, 6)} s')
-        warn = format_seconds(status.warn_ns, 6)
-        lines.append(f'  warnings {status.warnings} (interval >= {warn} s = '
-                     f'{result.plan.config.warn_ratio:g} x MATI)')
-        if result.recorded_violations:
-            lines.append(f'  the bags record {result.recorded_violations} violation(s) '
-                         'reported live (mati_violation records)')
-        if not result.violations:
-            lines.append('  violations 0: OK')
-            continue
-        lines.append(f'  violations {len(result.violations)}: VIOLATED')
-        rows = [('stamp [s]', 'interval [s]', 'x MATI', 'topic', 'after')]
-        for violation in result.violations[:limit]:
-            rows.append((format_stamp_exact(violation.stamp_ns),
-                         format_interval_exact(violation.interval_ns),
-                         f'{violation.interval_ns / result.mati_ns:.3f}', violation.topic,
-                         violation.prev_topic))
-        widths = [max(len(row[col]) for row in rows) for col in range(len(rows[0]))]
-        for row in rows:
-            lines.append('    ' + '  '.join(cell.ljust(width) for cell, width
-                                            in zip(row, widths, strict=True)).rstrip())
-        if len(result.violations) > limit:
-            lines.append(f'    ... and {len(result.violations) - limit} more')
-    bad = sum(1 for result in results if result.violations)
-    lines.append('')
-    if total:
-        lines.append(f'verdict: {total} violation(s) of the MATI in {bad} of {len(results)} '
-                     'loop(s)')
-    else:
-        lines.append(f'verdict: no violation of the MATI in {len(results)} loop(s)')
-    return '\n'.join(lines)
-
-
-def report_json(results: Sequence[LoopReplay],
-                bag_paths: Sequence[str | os.PathLike]) -> dict[str, object]:
-    """Return the ``--json`` document: ``{"loops": [...], ...}``."""
-    return {'loops': [result.as_dict() for result in results],
-            'bags': [str(path) for path in bag_paths],
-            'violations': sum(len(result.violations) for result in results)}
 
 
 def json_safe(value):

@@ -90,9 +90,21 @@ def _json(capsys, *args):
     return code, json.loads(out), err
 
 
+def _started(messages, topics=TOPICS):
+    """The messages from the one that completes the set of topics on: the monitor (node and
+    replay) measures from there (``start_when_all_channels``, issue 13)."""
+    seen = set()
+    for number, (topic, _) in enumerate(messages):
+        seen.add(topic)
+        if seen >= set(topics):
+            return messages[number:]
+    return []
+
+
 def _expected(messages):
     """Violations, warnings and intervals of a plan whose stamps increase."""
     violations, warnings, intervals = [], 0, []
+    messages = _started(messages)
     for (prev_topic, prev), (topic, stamp) in zip(messages, messages[1:], strict=False):
         interval = stamp - prev
         intervals.append(interval)
@@ -124,7 +136,8 @@ def test_replay_finds_exactly_the_planned_violations(tmp_path, capsys):
     assert code == 1 and err == ''
     (loop,) = doc['loops']
     assert loop['name'] == 'lp' and loop['mati_s'] == MATI / NS_PER_S
-    assert loop['transmissions'] == len(messages) and loop['messages'] == len(messages)
+    # Measuring starts at the second message, which completes the set of topics.
+    assert loop['transmissions'] == len(messages) - 1 and loop['messages'] == len(messages)
     assert loop['warnings'] == warnings
     assert loop['max_interval_s'] == 250 * MS / NS_PER_S
     p99 = float(np.quantile(intervals, 0.99))
@@ -142,8 +155,8 @@ def test_replay_finds_exactly_the_planned_violations(tmp_path, capsys):
     code, out, err = _replay(capsys, bag, '--config', config)
     assert code == 1 and err == ''
     assert 'loop lp: MATI 0.1 s (fixed in the config' in out
-    assert f'messages {len(messages)}, transmissions {len(messages)}' in out
-    assert 'warnings 3 (interval >= 0.08 s = 0.8 x MATI)' in out
+    assert f'messages {len(messages)}, transmissions {len(messages) - 1}' in out
+    assert 'warnings 3 (3 near miss(es) >= 0.08 s = 0.8 x MATI)' in out
     assert 'violations 3: VIOLATED' in out
     for item in violations:
         seconds, rest = divmod(item['stamp_ns'], NS_PER_S)
@@ -152,7 +165,8 @@ def test_replay_finds_exactly_the_planned_violations(tmp_path, capsys):
         assert item['topic'] in row[0] and item['prev_topic'] in row[0]
         exact = f'{item["interval_ns"] / NS_PER_S:.9f}'.rstrip('0')
         assert f' {exact} ' in row[0]  # to the nanosecond: 0.100000001 is not the MATI
-    assert 'verdict: 3 violation(s) of the MATI in 1 of 1 loop(s)' in out
+    assert out.rstrip().endswith('verdict: VIOLATED: 3 violation(s) of the MATI in 1 of 1 '
+                                 'loop(s)')
 
 
 def test_clean_bag_exits_0(tmp_path, capsys):
@@ -162,10 +176,10 @@ def test_clean_bag_exits_0(tmp_path, capsys):
     assert code == 0
     (loop,) = doc['loops']
     assert loop['violations'] == [] and loop['warnings'] == 1
-    assert loop['transmissions'] == 212 and loop['max_interval_s'] == WARN / NS_PER_S
+    assert loop['transmissions'] == 211 and loop['max_interval_s'] == WARN / NS_PER_S
     code, out, _ = _replay(capsys, bag, '--config', _config(tmp_path))
-    assert code == 0 and 'violations 0: OK' in out
-    assert 'verdict: no violation of the MATI in 1 loop(s)' in out
+    assert code == 0 and 'violations 0' in out
+    assert out.rstrip().endswith('verdict: OK: no violation of the MATI in 1 loop(s)')
 
 
 def test_relative_config_topics_are_the_root_namespace_topics(tmp_path, capsys):
@@ -175,7 +189,7 @@ def test_relative_config_topics_are_the_root_namespace_topics(tmp_path, capsys):
     bag = _write(tmp_path / 'rel.mcap', messages)
     code, doc, _ = _json(capsys, bag, '--config', _config(tmp_path, topics=('t/x1', 't/x2')))
     (loop,) = doc['loops']
-    assert code == 1 and loop['transmissions'] == 27 and len(loop['violations']) == 1
+    assert code == 1 and loop['transmissions'] == 26 and len(loop['violations']) == 1
     assert loop['violations'][0]['topic'] in TOPICS
     assert [chan['topic'] for chan in loop['channels']] == list(TOPICS)
     # `x` and `/x` are one topic: refused, not counted twice.
@@ -229,7 +243,8 @@ def test_shared_stamps_duplicates_and_late_messages(tmp_path, capsys):
     # duplicate; an older stamp arriving later is late. Receive order decides, as live.
     rows = [('/t/x1', BASE), ('/t/x2', BASE), ('/t/x1', BASE + 50 * MS),
             ('/t/x1', BASE + 50 * MS), ('/t/x2', BASE + 40 * MS), ('/t/x2', BASE + 200 * MS)]
-    logs = [BASE + i * MS for i in range(len(rows))]
+    # Received in this order, each soon after the newest stamp (within the stamp tolerance).
+    logs = [BASE + offset * MS for offset in (1, 2, 51, 52, 53, 201)]
     bag = _write(tmp_path / 'mixed.mcap', rows, log_of=logs)
     _, doc, _ = _json(capsys, bag, '--config', _config(tmp_path))
     loop = doc['loops'][0]
@@ -277,19 +292,37 @@ def test_stamp_receive_uses_the_log_time(tmp_path, capsys):
     logs = [stamp + LATENCY + (300 * MS if number >= 20 else 0)
             for number, (_, stamp) in enumerate(messages)]
     bag = _write(tmp_path / 'stall.mcap', messages, log_of=logs)
-    by_header = _json(capsys, bag, '--config', _config(tmp_path))
+    # The stamps of the stalled messages lag their receive time by 0.302 s: beyond the
+    # default stamp tolerance (the MATI) they would be stale stamps; 1 s admits them.
+    tolerant = _config(tmp_path, extra='    stamp_tolerance_s: 1.0\n', name='tolerant.yaml')
+    by_header = _json(capsys, bag, '--config', tolerant, '--end-of-bag', 'ignore')
     by_receive = _json(capsys, bag, '--config', _config(tmp_path), '--stamp', 'receive')
     by_config = _json(capsys, bag, '--config', _config(tmp_path, stamp='receive'))
     assert by_header[0] == 0 and by_header[1]['loops'][0]['violations'] == []
     assert by_header[1]['loops'][0]['stamp'] == 'header'
+    assert abs(by_header[1]['loops'][0]['max_delay_s'] - 0.302) < 1e-6
+    assert by_receive[1]['loops'][0]['max_delay_s'] is None  # stamp: receive: no delay
+    # The newest stamp is 0.302 s old when the bag ends: the node's watchdog (on the receive
+    # clock) reports that as a silence, and so does replay by default.
+    code, doc, _ = _json(capsys, bag, '--config', tolerant)
+    (item,) = doc['loops'][0]['violations']
+    assert code == 1 and item['kind'] == 'silence' and item['topic'] is None
+    assert item['prev_stamp_ns'] == messages[-1][1] and item['interval_ns'] == logs[-1] - \
+        messages[-1][1] == 302 * MS
+    # With the default tolerance the 21 stalled messages are stale stamps: not used, and
+    # not OK (the stamp clock assumption did not hold for them).
+    strict = _json(capsys, bag, '--config', _config(tmp_path))
+    assert strict[0] == 1 and strict[1]['loops'][0]['stale_stamps'] == 21
+    assert strict[1]['verdict']['assumptions'] == {'stale_stamps': 21}
     assert by_receive[0] == 1 and by_config[0] == 1
     (item,) = by_receive[1]['loops'][0]['violations']
     assert item['stamp_ns'] == logs[20] and item['interval_ns'] == logs[20] - logs[19]
     assert item['interval_ns'] == 330 * MS and item['topic'] == TOPICS[0]
     assert by_config[1]['loops'] == by_receive[1]['loops']
     # --stamp header overrides a config that says receive.
-    again = _json(capsys, bag, '--config', _config(tmp_path, stamp='receive'), '--stamp',
-                  'header')
+    again = _json(capsys, bag, '--config', _config(tmp_path, stamp='receive',
+                                                   extra='    stamp_tolerance_s: 1.0\n'),
+                  '--stamp', 'header', '--end-of-bag', 'ignore')
     assert again[0] == 0
 
 
@@ -475,8 +508,9 @@ def test_a_bag_where_nothing_could_be_checked_is_an_error(tmp_path):
     assert result.returncode == 2 and result.stdout == ''
     assert result.stderr == ('mati replay: error: loop lp: no interval could be checked: '
                              '0 transmissions (0 malformed, 10 zero stamps) in the bag(s)\n')
-    # Two messages give one interval: checked, and a pass.
-    two = _write(tmp_path / 'two.mcap', _plan([30 * MS]))
+    # Three messages give one interval (measuring starts at the second, which completes the
+    # set of topics): checked, and a pass.
+    two = _write(tmp_path / 'two.mcap', _plan([30 * MS] * 2))
     result = _cli(two, '--config', config)
     assert result.returncode == 0 and result.stderr == ''
 
@@ -558,7 +592,7 @@ def test_node_and_replay_agree_on_the_same_stream(tmp_path, capsys):
         # it, and for one more periodic status, before stopping the node.
         arrival, _ = probe.wait_status(
             lambda m: counts(m) is not None
-            and int(counts(m)['transmissions']) == len(stamps)
+            and int(counts(m)['transmissions']) == len(stamps) - 1
             and int(counts(m)['violations']) == len(planned_violations) + 1, timeout=15)
         probe.wait_status(lambda m: counts(m) is not None, after=arrival, timeout=5)
         out = stop_node(proc)
@@ -578,26 +612,39 @@ def test_node_and_replay_agree_on_the_same_stream(tmp_path, capsys):
     loop = doc['loops'][0]
     node = {key: final[key] for key in ('transmissions', 'violations', 'warnings',
                                         'max_interval_s', 'p99_interval_s', 'since_last_s')}
-    # The node saw the planned stream ...
-    assert int(node['transmissions']) == len(stamps)
+    # The node saw the planned stream (measuring from the second message, which completes
+    # the set of topics) ...
+    assert int(node['transmissions']) == len(stamps) - 1
     assert int(node['warnings']) == len(planned_warnings)
     assert float(node['since_last_s']) > 0.5  # ... and then the silence after it
-    # ... and replay of what it recorded gives the same counts. The one principled
-    # difference: the silence after the last message is in no bag (replay has no clock).
+    # ... and replay of what it recorded gives the same counts, the final silence included:
+    # the recording (with the node's /mati_status) goes on past the last message's deadline.
     assert loop['transmissions'] == int(node['transmissions'])
     assert loop['warnings'] == int(node['warnings'])
-    assert len(loop['violations']) == int(node['violations']) - 1 == len(planned_violations)
+    assert len(loop['violations']) == int(node['violations']) == len(planned_violations) + 1
+    *inside, final_silence = loop['violations']
+    assert final_silence['kind'] == 'silence' and final_silence['prev_stamp_ns'] == stamps[-1]
+    assert final_silence['interval_ns'] > mati_ns
     # Same intervals in the same sketch: the statistics agree exactly, p99 included.
     assert loop['max_interval_s'] == float(node['max_interval_s']) == 1.0
     assert loop['p99_interval_s'] == float(node['p99_interval_s'])
-    assert [item['interval_ns'] for item in loop['violations']] == planned_violations
-    assert [item['stamp_ns'] for item in loop['violations']] == \
+    assert [item['interval_ns'] for item in inside] == planned_violations
+    assert [item['stamp_ns'] for item in inside] == \
         [int(stamps[number + 1]) for number, step in enumerate(steps) if step > mati_ns]
     # The node's own mati_violation records in the files: one per violation it reported,
-    # the two in-stream gaps (found as silences by its clock) and the final silence.
+    # the two in-stream gaps (found as silences by its clock) and the final silence; replay
+    # finds each of them (matched by the stamp before the gap).
     assert loop['recorded_violations'] == int(node['violations'])
+    assert loop['live'] == {'recorded': 3, 'confirmed': 3, 'before_bag': 0, 'end_ignored': 0,
+                            'unexplained': 0, 'replay_only': 0, 'agrees': True}
     from mati_monitor.bag import open_bag
     with open_bag(log_dir / 'lp') as bag:
         records = [record for _, record in bag.metadata(VIOLATION_METADATA)]
     assert sorted(int(record['prev_stamp_ns']) for record in records) == sorted(
-        [item['prev_stamp_ns'] for item in loop['violations']] + [int(stamps[-1])])
+        item['prev_stamp_ns'] for item in loop['violations'])
+    # With --end-of-bag ignore the final silence is not checked, and the verdict line says
+    # why replay finds one violation fewer than the node recorded (and is not OK).
+    code, out, _ = _replay(capsys, log_dir / 'lp', '--config', config, '--end-of-bag', 'ignore')
+    assert code == 1
+    assert ('loop lp: the bags record 3 violation(s) reported live: 2 found by replay, 1 final '
+            'silence(s) not checked with --end-of-bag ignore') in out.splitlines()[-1]

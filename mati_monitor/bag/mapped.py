@@ -82,6 +82,9 @@ class MappedFile:
         self.channels: dict[int, ChannelRecord] = {}
         self.counts: dict[int, int] | None = None
         self.metadata_count: int | None = None
+        #: Largest message log time from the statistics record (None: no statistics, or no
+        #: message).
+        self.message_end_ns: int | None = None
         self.metadata_offsets: list[int] | None = None
         self._scanned = False
         self._read_summary()
@@ -128,6 +131,8 @@ class MappedFile:
     def _parse_statistics(self, pos: int) -> dict[int, int]:
         counts = {}
         (self.metadata_count,) = _U32.unpack_from(self.mv, pos + 18)
+        if _U64.unpack_from(self.mv, pos)[0]:  # message_count, then message_end_time at 34
+            (self.message_end_ns,) = _U64.unpack_from(self.mv, pos + 34)
         (length,) = _U32.unpack_from(self.mv, pos + 42)
         cursor, end = pos + 46, pos + 46 + length
         while cursor < end:

@@ -82,15 +82,20 @@ def _bag_files(path: Path) -> list[Path]:
         return [path]
     metadata = path / 'metadata.yaml'
     if metadata.is_file():
-        import yaml
+        from mati_monitor.yamlfile import read_yaml
 
-        try:
-            info = yaml.safe_load(metadata.read_text(encoding='utf-8'))
-            info = info['rosbag2_bagfile_information']
-            storage = info.get('storage_identifier', 'mcap')
-            names = info.get('relative_file_paths') or []
-        except (OSError, yaml.YAMLError, KeyError, TypeError, AttributeError) as exc:
-            raise UnreadableBagError(f'{metadata}: not a rosbag2 metadata file ({exc})') from None
+        # read_yaml: one line for a syntax error (with its line), never PyYAML's 8.
+        data = read_yaml(metadata, 'rosbag2 metadata file', UnreadableBagError)
+        info = data.get('rosbag2_bagfile_information') if isinstance(data, dict) else None
+        if not isinstance(info, dict):
+            what = 'is empty' if data is None else 'has no rosbag2_bagfile_information mapping'
+            raise UnreadableBagError(f'{metadata}: not a rosbag2 metadata file (it {what}); '
+                                     'remove it to read the directory as its .mcap files')
+        storage = info.get('storage_identifier', 'mcap')
+        names = info.get('relative_file_paths') or []
+        if not isinstance(names, list) or not all(isinstance(n, str) for n in names):
+            raise UnreadableBagError(f'{metadata}: relative_file_paths must be a list of file '
+                                     'names')
         if storage != 'mcap':
             raise UnsupportedBagError(f'{path}: storage {storage!r} is not supported, only mcap')
         files = []
@@ -255,6 +260,28 @@ class Bag:
             return message_fields(region, publish)
         except ValueError as exc:
             raise MalformedRecordError(f'{mcap_file.path}: corrupt file: {exc}') from None
+
+    def end_time_ns(self) -> int | None:
+        """The largest log (receive) time of any message of the bag, None without messages.
+
+        This is where the recording ends: ``mati replay`` reports a loop whose last
+        transmission is more than its MATI before it as a final silence. Taken from each
+        file's statistics record, or, for a file without one, from its messages.
+        """
+        end = None
+        for mcap_file in self._open():
+            if mcap_file.counts is not None:
+                file_end = mcap_file.message_end_ns
+            else:
+                file_end = None
+                for region in mcap_file.regions():
+                    log_time = self._fields(mcap_file, region, publish=False)[1]
+                    if log_time.size:
+                        top = int(log_time.max())
+                        file_end = top if file_end is None else max(file_end, top)
+            if file_end is not None:
+                end = file_end if end is None else max(end, file_end)
+        return end
 
     def metadata(self, name: str | None = None) -> list[tuple[str, dict[str, str]]]:
         """Return the metadata records (name, key-values), optionally only those of ``name``."""
