@@ -126,7 +126,7 @@ def _envelope(x: np.ndarray, y: np.ndarray, points: int) -> tuple[np.ndarray, ..
     return x[starts], np.minimum.reduceat(y, starts), np.maximum.reduceat(y, starts)
 
 
-def plot_replay(results: Sequence, path: str | os.PathLike) -> Path:
+def plot_replay(results: Sequence, path: str | os.PathLike, bags: Sequence = ()) -> Path:
     """Draw per loop (a :class:`~mati_monitor.replay.LoopReplay`) the interval timeline
     against the MATI and warn lines, and a histogram.
 
