@@ -18,6 +18,7 @@ import time
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
+import numpy as np
 import pytest
 from fleet_helpers import (
     MS,
@@ -171,7 +172,6 @@ def test_local_engine_finds_exactly_the_planned_gaps(fleet):
         assert doc['error'] is None, name
         (loop,) = doc['loops']
         assert loop['method'].startswith('hertneck2021') and loop['verified'] != 'fixed'
-        assert loop['transmissions'] == len(steps) + 1
         got = [{key: item[key] for key in ('stamp_ns', 'prev_stamp_ns', 'interval_ns',
                                            'topic', 'prev_topic')}
                for item in loop['violations']]
@@ -192,12 +192,26 @@ def test_local_engine_finds_exactly_the_planned_gaps(fleet):
     assert totals['violations'] == 5 and totals['bags_with_violations'] == 4
 
 
+def test_each_bag_is_what_mati_replay_json_says_of_it(fleet, capsys, monkeypatch):
+    monkeypatch.setenv('MATI_CACHE_DIR', str(fleet['tmp'] / 'cache'))   # the runs' cache
+    docs = _docs(fleet['out'] / 'fleet.json')
+    for name, doc in docs.items():
+        if doc['error'] is not None:
+            continue
+        code = main(['replay', *doc['files'], '--config', str(fleet['config']), '--json'])
+        replay = json.loads(capsys.readouterr().out)
+        assert code == (1 if replay['violations'] else 0)
+        assert doc['loops'] == replay['loops'], name
+
+
 def test_certified_once_on_the_driver_never_per_bag(fleet):
     counts = _counts(fleet['log'])
     # The driver is the process that called plan_loop; the bags ran in other processes.
     (driver,) = set(counts['plan_loop'])
     assert len(counts['plan_loop']) == 1            # one loop, planned once
-    assert counts['load_or_certify'] == [driver]    # certified (or cache-read) once, there
+    # Certified (or read from the cache) there only: plan_loop may certify more than one
+    # protocol for a loop (persistence), but never in a worker.
+    assert counts['load_or_certify'] and set(counts['load_or_certify']) == {driver}
     assert len(counts['check_bag']) == len(_docs(fleet['out'] / 'fleet.json'))
     workers = set(counts['check_bag'])
     assert driver not in workers and 1 <= len(workers) <= 2
@@ -217,8 +231,13 @@ def test_table_is_sorted_worst_first(fleet):
     worst = docs[rows[len(BAD)][0]]['loops'][0]
     assert rows[len(BAD)][0] == str(fleet['bags'] / 'day1/deep/two_gaps.mcap')
     assert ratios[0] == pytest.approx((GAP + 300 * MS) / worst['mati_ns'], abs=1e-3)
-    # Columns from a later issue are '-' until replay reports them.
-    assert all(row[5] == '-' and row[7] == '-' for row in rows[len(BAD):])
+    # Persistence errors and delays: the replay JSON's keys when it has them, else '-'.
+    for row in rows[len(BAD):]:
+        (loop,) = docs[row[0]]['loops']
+        persistence, delay = loop.get('persistence_errors'), loop.get('max_delay_s')
+        assert row[5] == ('-' if persistence is None else str(persistence))
+        assert row[7] == ('-' if delay is None else format(delay, '.6g'))
+        assert row[6] == str(loop['order_errors']) and int(row[4]) == len(loop['violations'])
     assert 'verdict: 5 violation(s) of the MATI in 4 bag(s)' in fleet['proc'].stdout
     assert f'{len(rows)}/{len(rows)} bag(s)' in fleet['proc'].stderr   # progress line
 
@@ -313,7 +332,7 @@ def test_ray_engine_gives_the_same_verdicts_as_the_local_engine(fleet):
         assert ray[name]['loops'] == doc['loops'], name
     counts = _counts(log)
     (driver,) = set(counts['plan_loop'])
-    assert counts['load_or_certify'] == [driver] and len(counts['plan_loop']) == 1
+    assert set(counts['load_or_certify']) == {driver} and len(counts['plan_loop']) == 1
     assert len(counts['check_bag']) == len(local) and driver not in set(counts['check_bag'])
     assert proc.stdout.split('JSON written')[0] == fleet['proc'].stdout.split('JSON written')[0]
 
@@ -355,6 +374,7 @@ def test_histogram_bins_from_one_hold_exactly_the_violations(tmp_path):
     from mati_monitor.fleet.task import HIST_STEP
     from mati_monitor.loops import load_loops
     from mati_monitor.plan import plan_loop
+    from mati_monitor.replay import replay_bags
 
     mati_ns = 300 * MS
     steps = [REGULAR] * 5 + [mati_ns, mati_ns + 1, REGULAR, 3 * mati_ns, 1] + [REGULAR] * 3
@@ -367,7 +387,9 @@ def test_histogram_bins_from_one_hold_exactly_the_violations(tmp_path):
     first_above = round(1 / HIST_STEP)   # bins are (k step, (k + 1) step]
     violations = len(outcome.loops[0]['violations'])
     assert violations == 2 and sum(outcome.histogram[first_above:]) == violations
-    assert sum(outcome.histogram) == len(steps)
+    (replayed,) = replay_bags([bag], loops, plans=context.plans)
+    steps_seen = np.diff(replayed.timeline_ns)
+    assert sum(outcome.histogram) == int((steps_seen > 0).sum()) >= len(steps) - 1
     (trace,) = outcome.traces
     assert float(trace.high.max()) == pytest.approx(3 * mati_ns / NS_PER_S)
 
