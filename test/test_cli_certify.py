@@ -3,6 +3,7 @@
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -22,7 +23,9 @@ def test_table_output(config_dir, capsys):
     assert 'tau baseline' in out and 'tau improved' in out
     row = next(line for line in out.splitlines() if line.strip().startswith('0.2 '))
     fields = row.split()
-    assert float(fields[1]) == pytest.approx(0.1337, abs=1e-4)
+    # The paper rounds 0.13369.. to nearest (0.1337); the table rounds MATIs down, so it
+    # prints 0.1336 or 0.1337 depending on the digits the paper did not print.
+    assert fields[1] in ('0.1336', '0.1337')
     assert float(fields[2]) == pytest.approx(0.2785, rel=5e-3)
     assert 'exact' in fields
 
@@ -148,3 +151,116 @@ def test_step_and_save_errors(config_dir, tmp_path):
                    '--save', blocker / 'c.json')
     assert proc.returncode == EXIT_USAGE, proc.stderr
     assert 'cannot write certificate' in proc.stderr and 'Traceback' not in proc.stderr
+
+
+# -- issue 10 §2, §5: what the table claims ----------------------------------------------------
+def _shipped_models():
+    from mati_monitor.errors import ModelError
+    from mati_monitor.yamlfile import read_yaml
+    root = Path(__file__).resolve().parent.parent / 'config'
+    return sorted(p for p in root.glob('*.yaml')
+                  if isinstance(doc := read_yaml(p, 'model', ModelError), dict)
+                  and 'certify' in doc)
+
+
+def test_the_shipped_models_are_found():
+    names = {p.name for p in _shipped_models()}
+    assert {'example1.yaml', 'example2_tod.yaml', 'example2_rr.yaml'} <= names
+    assert 'loops_example2.yaml' not in names and 'params.yaml' not in names
+
+
+@pytest.mark.parametrize('path', _shipped_models(), ids=lambda p: p.stem)
+def test_printed_values_never_exceed_the_certified_ones(path, capsys):
+    """Every MATI in the table <= its JSON value (gamma, L >=; improvement <=)."""
+    assert main(['certify', str(path)]) == 0
+    out = capsys.readouterr().out
+    assert main(['certify', str(path), '--json']) == 0    # from the cache, same numbers
+    doc = json.loads(capsys.readouterr().out)
+    rows = {}
+    for line in out.splitlines()[2:]:
+        fields = line.split()
+        if fields and fields[-1].replace('.', '').isdigit() and len(fields) >= 10:
+            rows[float(fields[0])] = fields
+    assert len(rows) == len(doc['results'])
+    for result in doc['results']:
+        fields = rows[result['delta']]
+        base, improved = result['baseline'], result['improved']
+        if fields[1] != 'none':
+            assert float(fields[1]) <= base['mati']
+        assert float(fields[2]) <= improved['mati']
+        assert float(fields[4]) >= improved['gamma'] and float(fields[5]) >= improved['L']
+        if result['improvement'] is not None:
+            assert int(fields[6]) <= 100 * result['improvement']
+
+
+@pytest.mark.parametrize('value, down, up', [(0.477571, '0.4775', '0.4776'),
+                                            (0.0535558, '0.05355', '0.05356'),
+                                            (0.2, '0.2', '0.2001'), (2.0, '2', '2'),
+                                            (123456.7, '123400', '123500')])
+def test_directed_formatting(value, down, up):
+    from mati_monitor.cli.certify import format_down, format_up
+    assert format_down(value) == down and format_up(value) == up
+    assert float(format_down(value)) <= value <= float(format_up(value))
+
+
+def test_improvement_says_100_percent_only_when_it_is():
+    from mati_monitor.certify.certificate import Certificate, DeltaResult
+    from mati_monitor.certify.point import KPoint
+    from mati_monitor.cli.certify import format_table
+
+    def table(base, improved):
+        r = DeltaResult(0.1, KPoint(0.0, base, 1.0, 1.0, 'optimal', 'exact'),
+                        KPoint(0.9, improved, 1.0, 0.1, 'optimal', 'exact'), 1, 0.0)
+        cert = Certificate(model_name='m', model_digest='0' * 64, kind='linear', model={},
+                           protocol={'name': 'RR', 'nodes': 2, 'lambda': 0.7071, 'M_W': 1.414,
+                                     'alpha_W': 1.0},
+                           search={'method': 'adaptive', 'step': 1e-3, 'max_solves': 60},
+                           results=(r,), failures=(), solver='CLARABEL', versions={},
+                           stability='UGES')
+        return format_table(cert)
+
+    assert '99 %' in table(0.1071, 0.2141) and '100 %' not in table(0.1071, 0.2141)
+    assert '100 %' in table(0.1, 0.2)
+
+
+def test_tod_is_assumed_not_observed(config_dir, capsys):
+    assert main(['certify', str(config_dir / 'example2_tod.yaml'), '--delta', '0.1']) == 0
+    assert 'protocol TOD: assumed, not observable by a passive monitor' in \
+        capsys.readouterr().out
+    assert main(['certify', str(config_dir / 'example2_tod.yaml'), '--delta', '0.1',
+                 '--json']) == 0
+    assert json.loads(capsys.readouterr().out)['protocol_checked'] is False
+    assert main(['certify', str(config_dir / 'example2_rr.yaml'), '--delta', '0.1']) == 0
+    assert 'not observable' not in capsys.readouterr().out
+    assert main(['certify', str(config_dir / 'example2_rr.yaml'), '--delta', '0.1',
+                 '--json']) == 0
+    assert json.loads(capsys.readouterr().out)['protocol_checked'] is True
+
+
+def _persistent_model(tmp_path, n):
+    text = (Path(__file__).resolve().parent.parent / 'config' / 'example2_rr.yaml').read_text()
+    path = tmp_path / f'example2_p{n}.yaml'
+    path.write_text(text.replace('protocol: RR', f'protocol: {{persistent: {n}}}')
+                    .replace('name: example2_rr', f'name: example2_p{n}'))
+    return path
+
+
+def test_persistent_protocol(tmp_path, config_dir, capsys):
+    """Example 2: persistent 2 certifies RR's MATI; persistent 3 is certified exactly."""
+    args = ['--delta', '0.1', '--json']
+    assert main(['certify', str(config_dir / 'example2_rr.yaml'), *args]) == 0
+    rr = json.loads(capsys.readouterr().out)
+    assert main(['certify', str(_persistent_model(tmp_path, 2)), *args]) == 0
+    p2 = json.loads(capsys.readouterr().out)
+    assert p2['protocol']['name'] == 'persistent' and p2['protocol']['N'] == 2
+    assert p2['protocol_checked'] is True
+    assert p2['results'][0]['improved']['mati'] == rr['results'][0]['improved']['mati']
+    assert p2['results'][0]['baseline']['mati'] == rr['results'][0]['baseline']['mati']
+    assert main(['certify', str(_persistent_model(tmp_path, 3)), *args]) == 0
+    p3 = json.loads(capsys.readouterr().out)
+    assert p3['protocol']['N'] == 3 and p3['results'][0]['verified'] == 'exact'
+    # NOTES 1.6 (k grid 0.001): 0.04803 / 0.09649
+    assert p3['results'][0]['baseline']['mati'] == pytest.approx(0.04803, abs=1e-5)
+    assert p3['results'][0]['improved']['mati'] == pytest.approx(0.09649, abs=2e-5)
+    assert main(['certify', str(_persistent_model(tmp_path, 3)), '--delta', '0.1']) == 0
+    assert 'protocol persistent N=3, 2 node(s)' in capsys.readouterr().out

@@ -20,9 +20,18 @@ from typing import Any
 
 from mati_monitor.errors import ModelError, finite_number, shown
 
-__all__ = ['Protocol', 'make_protocol', 'persistent', 'lambda_upper', 'PROTOCOL_NAMES']
+__all__ = ['Protocol', 'make_protocol', 'persistent', 'lambda_upper', 'is_checked',
+           'PROTOCOL_NAMES']
 
 PROTOCOL_NAMES = ('TOD', 'RR', 'persistent', 'sampled-data')
+
+#: Protocols whose assumption a passive monitor can see in the stamps.
+_CHECKED = ('RR', 'persistent', 'sampled-data')
+
+
+def is_checked(name: str) -> bool:
+    """Whether a passive monitor can check protocol ``name`` (see :attr:`Protocol.checked`)."""
+    return name in _CHECKED
 
 
 def lambda_upper(n: int) -> float:
@@ -82,7 +91,7 @@ class Protocol:
         node) can be seen in the stamps; TOD cannot (which node has the largest error is
         not visible on the topics), nor can the constants of a custom protocol.
         """
-        return self.name in ('RR', 'persistent', 'sampled-data')
+        return is_checked(self.name)
 
     @property
     def sampled_data(self) -> bool:

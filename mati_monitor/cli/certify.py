@@ -10,11 +10,40 @@ import argparse
 import json
 import math
 import sys
+from decimal import ROUND_CEILING, ROUND_FLOOR, Decimal
 from pathlib import Path
 
 from mati_monitor.errors import EXIT_OK, EXIT_USAGE
 
-__all__ = ['add_arguments', 'run', 'format_table', 'positive_float', 'step_float']
+__all__ = ['add_arguments', 'run', 'format_table', 'positive_float', 'step_float',
+           'format_down', 'format_up']
+
+
+def _format_directed(value: float, digits: int, rounding: str) -> str:
+    if not math.isfinite(value):
+        return str(value)
+    exact = Decimal(value)    # the double's exact value: no rounding before ours
+    if exact == 0:
+        return '0'
+    quantum = Decimal(1).scaleb(exact.adjusted() - digits + 1)
+    text = format(exact.quantize(quantum, rounding=rounding).normalize(), 'g')
+    # normalize() may write 100 as 1E+2; plain digits read better in a table.
+    return format(float(text), 'g') if 'E' in text.upper() else text
+
+
+def format_down(value: float, digits: int = 4) -> str:
+    """``value`` to ``digits`` significant digits, rounded towards minus infinity.
+
+    A printed MATI must never exceed the certified one (``.4g`` rounds to nearest: 0.477571
+    would print as 0.4776).
+    """
+    return _format_directed(value, digits, ROUND_FLOOR)
+
+
+def format_up(value: float, digits: int = 4) -> str:
+    """``value`` to ``digits`` significant digits, rounded towards plus infinity (for gamma
+    and L: a smaller printed value would read as a better certificate)."""
+    return _format_directed(value, digits, ROUND_CEILING)
 
 
 def positive_float(text: str) -> float:
@@ -59,9 +88,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def format_table(cert) -> str:
-    """The text report of a certificate: a heading, one row per delta, the claim it makes."""
+    """The text report of a certificate: a heading, one row per delta, the claim it makes.
+
+    MATIs are rounded down for display, gamma and L up, the improvement down (it says
+    "100 %" only when the improved MATI is at least twice the baseline).
+    """
+    from mati_monitor.certify.protocol import is_checked
     p = cert.protocol
-    head = (f"{cert.model_name}: protocol {p['name']}, {p['nodes']} node(s), "
+    name = f"{p['name']} N={p['N']}" if 'N' in p else p['name']
+    head = (f"{cert.model_name}: protocol {name}, {p['nodes']} node(s), "
             f"lambda={p['lambda']:.4g}, M_W={p['M_W']:.4g}, alpha_W={p['alpha_W']:.4g}; "
             f"{cert.search['method']} search of k")
     cols = ('delta', 'tau baseline', 'tau improved', 'k', 'gamma', 'L', 'improvement',
@@ -70,9 +105,10 @@ def format_table(cert) -> str:
     for r in cert.results:
         b, i = r.baseline, r.improved
         gain = r.improvement
-        rows.append((f'{r.delta:g}', f'{b.mati_s:.4g}' if b is not None and b.ok else 'none',
-                     f'{i.mati_s:.4g}', f'{i.k:.3f}', f'{i.gamma:.4g}', f'{i.L:.4g}',
-                     f'{100 * gain:.0f} %' if gain is not None else '-', r.verified,
+        rows.append((f'{r.delta:g}', format_down(b.mati_s) if b is not None and b.ok
+                     else 'none', format_down(i.mati_s), f'{i.k:.3f}', format_up(i.gamma),
+                     format_up(i.L),
+                     f'{math.floor(100 * gain):d} %' if gain is not None else '-', r.verified,
                      str(r.solves), f'{r.seconds:.2f}'))
     widths = [max(len(c), *(len(row[j]) for row in rows)) if rows else len(c)
               for j, c in enumerate(cols)]
@@ -88,8 +124,12 @@ def format_table(cert) -> str:
     # for SOS (Theorem 1 with a polynomial V, not bounded by a quadratic).
     stability = cert.stability
     bound = 'strictly below tau (sampled data)' if cert.protocol['lambda'] == 0 else 'up to tau'
-    lines.append(f'MATI values are in seconds (for rates per second); transmission intervals '
-                 f'{bound} keep the loop {stability}.')
+    lines.append(f'MATI values are in seconds (for rates per second, rounded down); '
+                 f'transmission intervals {bound} keep the loop {stability}.')
+    if not is_checked(p['name']):
+        what = ('assumed, not observable by a passive monitor' if p['name'] == 'TOD' else
+                'its constants are assumed; a passive monitor checks only the intervals')
+        lines.append(f"protocol {p['name']}: {what}")
     return '\n'.join(lines)
 
 
@@ -124,7 +164,9 @@ def run(args: argparse.Namespace) -> int:
     if args.plot:
         plot_certify(cert, args.plot)
     if args.json:
+        from mati_monitor.certify.protocol import is_checked
         summary = cert.summary()
+        summary['protocol_checked'] = is_checked(cert.protocol['name'])
         summary['source'] = origin
         json.dump(summary, sys.stdout, indent=1)
         sys.stdout.write('\n')
