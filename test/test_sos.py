@@ -92,8 +92,8 @@ def test_example1_program_structure(prog1):
     assert prog1.V_monomials == ('x**2', 'x**3', 'x**4')
     assert prog1.G == ((Fraction(2),),)
     # L_k = (1 - k) M_W |G| / alpha_W = 2 (1 - k): the paper's 2 - k_paper with k_paper = 2k.
-    # L_k is rounded up by L_INFLATION (relative), never down.
-    assert prog1.L(0.0) == 2.0 * (1 + L_INFLATION)
+    # L_k is rounded up by L_INFLATION (relative) and one ulp, never down.
+    assert prog1.L(0.0) == math.nextafter(2.0 * (1 + L_INFLATION), math.inf)
     assert prog1.L(0.631) == pytest.approx(0.738, abs=1e-12) and prog1.L(0.631) >= 0.738
     problem = prog1.problem(DELTA)
     assert problem.is_dpp()
@@ -105,7 +105,7 @@ def test_example1_program_structure(prog1):
 def test_example1_baseline(prog1):
     point = prog1.solve(0.0, DELTA)
     assert point.status == 'optimal' and point.verified == 'exact' and point.ok
-    assert point.L == 2.0 * (1 + L_INFLATION)
+    assert point.L == math.nextafter(2.0 * (1 + L_INFLATION), math.inf)
     # Paper: gamma = 2.151, tau < 0.4762 with V = 0.5 x^4 + 2 x^2.
     assert point.gamma == pytest.approx(2.151, rel=0.01)
     assert point.mati_s == pytest.approx(0.4762, rel=0.005)
@@ -293,7 +293,7 @@ def test_parameter_dependent_jacobian():
                  g=['2*x + e + d*e'])
     prog = SosProgram(loop, SD)
     assert prog.G == ((Fraction(3, 2),),)     # the centre of the box
-    assert prog.L(0.0) == 1.5 * (1 + L_INFLATION)
+    assert prog.L(0.0) == math.nextafter(1.5 * (1 + L_INFLATION), math.inf)
     point = prog.solve(0.0, DELTA)
     assert point.verified == 'exact' and point.mati_s > 0.0
     assert point.certificate['grid_check']['violations'] == 0
