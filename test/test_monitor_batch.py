@@ -1,8 +1,11 @@
 """``LoopMonitor.observe_many`` against a loop of ``observe``: same events, same state.
 
-The property tests draw streams with every case the core distinguishes -- regular, warning
-and violating intervals, duplicates, zero stamps, stamps shared by channels, late stamps,
-jumps back of the clock, round-robin order -- cut into batches with deadline checks between
+The property tests draw streams with every case the core distinguishes -- regular, warning,
+violating and short (h_min) intervals, duplicates, zero stamps, stamps shared by channels
+of different nodes (one transmission of their union), late stamps, future and stale stamps
+(beyond the stamp tolerance) and stamps ahead of their receive time within it, delays above
+the limits, jumps back of both clocks, round-robin order, persistence, the start-up wait --
+cut into batches with deadline checks between
 them (so that gaps reported as silences are closed inside a batch), and compare the events
 and the complete public snapshot (``LoopMonitor.snapshot()``: counts, statistics, latches,
 level, the reorder buffer, quantile histograms cell by cell) after each batch. The block
@@ -25,6 +28,7 @@ from mati_monitor.monitor import (
     LoopMonitor,
     MonitorSettings,
     OrderError,
+    PersistenceError,
     QuantileSketch,
     SketchSnapshot,
     TimeReset,
@@ -32,6 +36,7 @@ from mati_monitor.monitor import (
     WarnInterval,
 )
 from mati_monitor.monitor import batch as batch_module
+from mati_monitor.monitor.rules import rr_turns
 
 T0 = 10_000_000
 
@@ -96,7 +101,13 @@ def _assert_same(scalar: LoopMonitor, batch: LoopMonitor, nows) -> None:
 
 @st.composite
 def _streams(draw):
-    """A monitor configuration and a stream of (stamp, channel) batches with checks."""
+    """A monitor configuration and a stream of (stamp, channel, receive time) batches.
+
+    Receive times follow a receive clock that only moves on (but for a time reset, where it
+    jumps back with the stamps); stamps lag it by a drawn delay, or are drawn ahead of it,
+    beyond the stamp tolerance either way, or shared between channels of different nodes.
+    The new checks (persistence, delays, h_min, start-up) are drawn on or off.
+    """
     channels = draw(st.integers(1, 3))
     nodes = draw(st.integers(1, channels))
     mati = draw(st.integers(1, 60))
@@ -104,24 +115,40 @@ def _streams(draw):
     hold = draw(st.integers(0, 4 * mati))
     reset = draw(st.integers(1, 12 * mati))
     rr = draw(st.booleans())
-    config = {'mati_ns': mati, 'warn_ratio': warn_ratio, 'error_hold_ns': hold,
-              'reset_threshold_ns': reset, 'rr_order': tuple(range(nodes)) if rr else None}
+    # Most channels draw from a few favourites, so that some nodes fall silent for a while.
+    favourite = draw(st.lists(st.integers(0, channels - 1), min_size=1, max_size=3))
+    tolerance = draw(st.none() | st.integers(0, 3 * mati))
+    tol = mati if tolerance is None else tolerance
     warn = MonitorSettings(mati_ns=mati, warn_ratio=warn_ratio).warn_ns
+    config = {'mati_ns': mati, 'warn_ratio': warn_ratio, 'error_hold_ns': hold,
+              'reset_threshold_ns': reset, 'rr_order': tuple(range(nodes)) if rr else None,
+              'stamp_tolerance_ns': tolerance,
+              'start_when_all_channels': draw(st.booleans()),
+              'persistent_n': draw(st.none() | st.integers(nodes, nodes + 1)
+                                   | st.integers(nodes, nodes + 3)),
+              'max_delay_ns': draw(st.none() | st.integers(0, tol)),
+              'mad_ns': draw(st.none() | st.integers(0, tol)),
+              'h_min_ns': draw(st.none() | st.integers(1, max(1, warn)))}
     kinds = st.sampled_from(['ok', 'ok', 'ok', 'warn', 'violation', 'far', 'dup', 'zero',
-                             'shared', 'late', 'reset', 'same_channel', 'check'])
-    ops = draw(st.lists(st.tuples(kinds, st.integers(0, channels - 1), st.integers(0, 1 << 20)),
+                             'shared', 'shared', 'late', 'reset', 'same_channel', 'check',
+                             'future', 'stale', 'ahead', 'short'])
+    pick = st.integers(0, channels - 1) | st.sampled_from(favourite)
+    ops = draw(st.lists(st.tuples(kinds, pick, st.integers(0, 1 << 20)),
                         min_size=1, max_size=120))
-    newest = T0
+    newest = now = T0
     last_of = {}
     batches, current = [], []
-    recv = T0
     for kind, chan, salt in ops:
         if kind == 'check':
-            batches.append((current, newest + salt % (3 * mati + 2)))
+            now += salt % (3 * mati + 2)
+            batches.append((current, now))
             current = []
             continue
+        recv = None
         if kind == 'ok':
             stamp = newest + 1 + salt % max(1, warn - 1)
+        elif kind == 'short':
+            stamp = newest + 1 + salt % max(1, config['h_min_ns'] or 1)
         elif kind == 'warn':
             stamp = newest + warn + salt % (mati - warn + 1)
         elif kind == 'violation':
@@ -138,12 +165,22 @@ def _streams(draw):
             stamp = newest - 1 - salt % (2 * mati)
         elif kind == 'same_channel':
             stamp = last_of.get(chan, newest) + salt % (2 * mati)
+        elif kind == 'future':
+            stamp, recv = now + tol + 1 + salt % (3 * mati + 1), now
+        elif kind == 'stale':
+            stamp, recv = now - tol - 1 - salt % (3 * mati + 1), now
+        elif kind == 'ahead':
+            stamp, recv = now + salt % (tol + 1), now
         else:  # reset: a jump back of at least the threshold (sometimes exactly it)
             stamp = newest - reset - (0 if salt % 3 == 0 else salt % (3 * reset))
-        if stamp > 0:
+            recv = stamp + salt % (tol + 1)  # the receive clock jumps back with it
+            now = recv
+        if recv is None:
+            recv = max(now, stamp + (salt >> 4) % (tol + 1))
+        now = max(now, recv)
+        if stamp > 0 and kind not in ('future', 'stale'):
             newest = max(newest, stamp)
             last_of[chan] = max(last_of.get(chan, stamp), stamp)
-        recv += salt % 7
         current.append((stamp, chan, recv))
     batches.append((current, None))
     blocks = (draw(st.integers(1, 9)), draw(st.integers(1, 40)), draw(st.integers(1, 5)),
@@ -339,3 +376,83 @@ def test_gap_reported_as_silence_is_closed_inside_a_batch():
     assert sum(isinstance(event, Violation) for event in got) == 1  # 1300 -> 1500
     _assert_same(scalar, batch, (1500,))
     assert batch.status(1500).violations == 2
+
+
+# ---------------------------------------------------------------- schedules of node sets
+
+@st.composite
+def _schedules(draw):
+    """Transmissions as node sets (each sent on its nodes' channels in a drawn order)."""
+    nodes = draw(st.integers(1, 4))
+    copies = draw(st.booleans())  # a second channel for node 0
+    specs = [ChannelSpec(f'/n{node}', node) for node in range(nodes)]
+    if copies:
+        specs.append(ChannelSpec('/n0_copy', 0))
+    favourite = draw(st.lists(st.integers(0, nodes - 1), min_size=1, max_size=2))
+    one = st.sampled_from(favourite).map(lambda node: [node])
+    many = st.lists(st.integers(0, nodes - 1), min_size=1, max_size=nodes, unique=True)
+    sets = draw(st.lists(one | many, min_size=1, max_size=80))
+    messages, stamp = [], T0
+    for carried in sets:
+        stamp += draw(st.integers(1, 50))
+        for node in draw(st.permutations(carried)):
+            chan = node if not (copies and node == 0 and draw(st.booleans())) else nodes
+            messages.append((stamp, chan))
+    config = {'mati_ns': 100, 'rr_order': tuple(range(nodes)) if draw(st.booleans()) else None,
+              'persistent_n': draw(st.integers(nodes, nodes + 2)),
+              'start_when_all_channels': False}
+    blocks = (draw(st.integers(1, 9)), draw(st.integers(1, 40)), 1, 1)
+    return specs, config, sets, messages, blocks
+
+
+def _persistence_oracle(sets, nodes, n):
+    """observed N and the (stamp index, node) of each persistence error, counted directly."""
+    since, worst, errors = [0] * nodes, 0, []
+    for number, carried in enumerate(sets[:-1]):  # the last transmission is still open
+        for node in range(nodes):
+            since[node] = 0 if node in carried else since[node] + 1
+            worst = max(worst, since[node])
+            if since[node] == n:
+                errors.append((number, node))
+    everyone = set().union(*map(set, sets)) == set(range(nodes))
+    return (1 + worst if everyone else None), errors
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(_schedules())
+def test_node_sets_order_and_persistence_in_both_paths(case):
+    specs, config, sets, messages, blocks = case
+    scalar = LoopMonitor('loop', specs, MonitorSettings(**config))
+    batch = LoopMonitor('loop', specs, MonitorSettings(**config))
+    stamps = np.array([m[0] for m in messages], dtype=np.int64)
+    chans = np.array([m[1] for m in messages], dtype=np.int64)
+    old = _set_blocks(blocks)
+    try:
+        expected, _ = _loop(scalar, stamps, chans, stamps)
+        got = batch.observe_many(stamps, chans, stamps)
+    finally:
+        _set_blocks(old)
+    assert _event_fields(got) == _event_fields(expected)
+    _assert_same(scalar, batch, (int(stamps[-1]),))
+    nodes = len({spec.node for spec in specs})
+    observed, errors = _persistence_oracle(sets, nodes, config['persistent_n'])
+    status = batch.status(int(stamps[-1]))
+    assert status.observed_n == observed
+    stamp_of = sorted(set(stamps.tolist()))
+    assert [(event.stamp_ns, event.node) for event in got
+            if isinstance(event, PersistenceError)] == \
+        [(stamp_of[number], node) for number, node in errors]
+    assert status.transmissions == len(sets) and status.late == 0
+    if config['rr_order'] is not None:
+        # In order exactly when each set is the next len(set) turns (any arrival order).
+        pos, broken = None, []
+        for number, carried in enumerate(sets[:-1]):
+            due = [(pos + step) % nodes for step in range(1, len(carried) + 1)] \
+                if pos is not None else sorted(carried)
+            if pos is not None and set(due) != set(carried):
+                broken.append(stamp_of[number])
+            pos = rr_turns(pos, sum(1 << node for node in carried),
+                           tuple((p + 1) % nodes for p in range(nodes)))[3]
+        assert [event.stamp_ns for event in got if isinstance(event, OrderError)] == broken
+    assert batch.flush() == scalar.flush()
+    _assert_same(scalar, batch, (int(stamps[-1]),))
