@@ -10,6 +10,7 @@ polynomial:
   parameters: {d: [-1, 1]}
   f: ['-2*x + d*x**2 - x**3 - 2*e']
   g: ['2*x - d*x**2 + x**3 + 2*e']
+  y: [x]                       # the networked signal: g must be -(dy/dx) f (checked)
   V_degree: 4
 network:
   nodes: 1

@@ -1,6 +1,7 @@
 """Tests of the exact polynomials, the whitelist parser and the ``polynomial:`` section."""
 
 from fractions import Fraction
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -256,3 +257,43 @@ def test_section_must_be_a_mapping():
     with pytest.raises(ModelError, match='m.yaml: polynomial must be a mapping'):
         parse_polynomial_section(['x'], 'm.yaml')
     assert issubclass(ExpressionError, ModelError)
+
+
+# -- issue 10 §5: y derives g = -(dy/dx) f under zero-order hold ------------------------------
+def _example1_doc(**changes):
+    section = {'states': ['x'], 'errors': ['e'], 'parameters': {'d': [-1, 1]},
+               'f': ['-2*x + d*x**2 - x**3 - 2*e'], 'y': ['x'], 'V_degree': 4}
+    section.update(changes)
+    section = {k: v for k, v in section.items() if v is not None}
+    return {'polynomial': section, 'network': {'nodes': 1, 'protocol': 'sampled-data'},
+            'certify': {'delta': 0.1}}
+
+
+def test_y_derives_g_and_gives_the_shipped_example1():
+    from mati_monitor.certify.model import load_model, parse_model
+    derived = parse_model(_example1_doc())
+    shipped = load_model(Path(__file__).resolve().parent.parent / 'config' / 'example1.yaml')
+    assert derived.loop.g == shipped.loop.g and derived.digest == shipped.digest
+    both = parse_model(_example1_doc(g=['2*x - d*x**2 + x**3 + 2*e']))
+    assert both.loop.g == derived.loop.g
+
+
+def test_a_wrong_g_is_refused_naming_the_difference():
+    from mati_monitor.certify.model import parse_model
+    # The paper's sign slip (NOTES 1.4): H_k written with g = 2x + d x^2 - x^3 - ... .
+    with pytest.raises(ModelError, match=r"polynomial\.g\[0\] '2\*x \+ d\*x\*\*2 - x\*\*3 "
+                                         r"- 2\*e' is not -\(dy/dx\) f .* g - \(-\(dy/dx\) f\) "
+                                         r"= -2\*x\*\*3 \+ 2\*x\*\*2\*d - 4\*e"):
+        parse_model(_example1_doc(g=['2*x + d*x**2 - x**3 - 2*e']))
+
+
+def test_y_of_two_states_and_errors_in_y_refused():
+    from mati_monitor.certify.model import parse_model
+    doc = _example1_doc(states=['x', 'z'], f=['-x + z - e', '-z'], y=['x + z**2'],
+                        parameters=None, V_degree=2)
+    loop = parse_model(doc).loop
+    # g = -(f_x + 2 z f_z) = x - z + e + 2 z^2
+    from mati_monitor.certify.polynomial import parse_expression
+    assert loop.g[0] == parse_expression('x - z + e + 2*z**2', loop.variables)
+    with pytest.raises(ModelError, match=r'y\[0\] depends on the error e'):
+        parse_model(_example1_doc(y=['x + e']))

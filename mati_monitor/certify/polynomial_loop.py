@@ -107,7 +107,7 @@ class PolynomialLoop:
                 'f': list(self.f_text), 'g': list(self.g_text), 'V_degree': self.V_degree}
 
 
-_SECTION_KEYS = ('states', 'errors', 'parameters', 'f', 'g', 'V_degree')
+_SECTION_KEYS = ('states', 'errors', 'parameters', 'f', 'g', 'y', 'V_degree')
 
 
 def _names(section: Mapping[str, Any], key: str, where: str) -> tuple[str, ...]:
@@ -160,6 +160,29 @@ def _expressions(section: Mapping[str, Any], key: str, count: int, owner: str,
     return tuple(texts), tuple(polys)
 
 
+def _g_from_y(section: Mapping[str, Any], states: tuple[str, ...], errors: tuple[str, ...],
+              variables: tuple[str, ...], f: tuple[Polynomial, ...], where: str,
+              ) -> tuple[tuple[str, ...], tuple[Polynomial, ...]]:
+    r"""``g = -(dy/dx) f`` from the ``y:`` key; checked against ``g:`` when both are given."""
+    _, y = _expressions(section, 'y', len(errors), 'error', variables, where)
+    for i, yi in enumerate(y):
+        used = [e for e in errors if yi.depends_on(e)]
+        if used:
+            raise ModelError(f'{where}.y[{i}] depends on the error {used[0]}: y are the '
+                             'networked signals as functions of the states (and parameters)')
+    derived = tuple(-sum((yi.diff(x) * fx for x, fx in zip(states, f, strict=True)),
+                         Polynomial.constant(variables, 0)) for yi in y)
+    if 'g' not in section:
+        return tuple(p.text() for p in derived), derived
+    g_text, g = _expressions(section, 'g', len(errors), 'error', variables, where)
+    for i, (text, gi, di) in enumerate(zip(g_text, g, derived, strict=True)):
+        if gi != di:
+            raise ModelError(f'{where}.g[{i}] {text!r} is not -(dy/dx) f = {di.text()} (the '
+                             'error dynamics under zero-order hold): g - (-(dy/dx) f) = '
+                             f'{(gi - di).text()}')
+    return g_text, g
+
+
 def parse_polynomial_section(section: dict, source: str) -> PolynomialLoop:
     r"""Read and validate the ``polynomial:`` mapping of a model file.
 
@@ -176,6 +199,11 @@ def parse_polynomial_section(section: dict, source: str) -> PolynomialLoop:
             V_degree: 4
 
         ``parameters`` is optional (no uncertain constants); ``V_degree`` defaults to 2.
+        ``y`` (optional) gives the networked signals as polynomials of the states and
+        parameters, one per error (Example 1: ``y: [x]``). Then, under zero-order hold
+        (:math:`e = \hat y - y` with :math:`\hat y` held), :math:`g = -(\partial y/\partial x)
+        f` is derived (paper eq. ``eq_def_fg``); ``g`` may be omitted, and when it is given it
+        must equal that polynomial.
     source : str
         Names the model file in messages.
 
@@ -187,7 +215,8 @@ def parse_polynomial_section(section: dict, source: str) -> PolynomialLoop:
     ------
     ModelError
         For a missing or malformed key, duplicate names, a bad parameter box, a ``V_degree``
-        that is not even in ``2..MAX_V_DEGREE``, or an origin that is not an equilibrium
+        that is not even in ``2..MAX_V_DEGREE``, a ``g`` that differs from the one ``y``
+        gives (the message names the difference), or an origin that is not an equilibrium
         (:math:`f(0, 0, d) \ne 0` or :math:`g(0, 0, d) \ne 0` for some :math:`d` in the box).
     ExpressionError
         For an expression outside the grammar (see :func:`parse_expression`).
@@ -238,7 +267,10 @@ def parse_polynomial_section(section: dict, source: str) -> PolynomialLoop:
 
     variables = (*states, *errors, *parameters)
     f_text, f = _expressions(section, 'f', len(states), 'state', variables, where)
-    g_text, g = _expressions(section, 'g', len(errors), 'error', variables, where)
+    if 'y' in section:
+        g_text, g = _g_from_y(section, states, errors, variables, f, where)
+    else:
+        g_text, g = _expressions(section, 'g', len(errors), 'error', variables, where)
 
     # The origin must be an equilibrium for every parameter in the box: f(0, 0, d) must
     # vanish as a polynomial in the free parameters (a degenerate box fixes its parameter).
