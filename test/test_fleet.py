@@ -185,7 +185,7 @@ def test_local_engine_finds_exactly_the_planned_gaps(fleet):
     for name in BAD:
         doc = docs[str(bags / name)]
         assert doc['loops'] == [] and doc['error'] and '\n' not in doc['error']
-    assert 'no topic /t/x1' in docs[str(bags / 'day2/other_topics.mcap')]['error']
+    assert 'no topic of any loop' in docs[str(bags / 'day2/other_topics.mcap')]['error']
     assert not any('unfinished' in name for name in docs)
     totals = json.loads((fleet['out'] / 'fleet.json').read_text())['totals']
     assert totals['bags'] == len(docs) and totals['errors'] == len(BAD)
@@ -200,8 +200,8 @@ def test_each_bag_is_what_mati_replay_json_says_of_it(fleet, capsys, monkeypatch
             continue
         code = main(['replay', *doc['files'], '--config', str(fleet['config']), '--json'])
         replay = json.loads(capsys.readouterr().out)
-        assert code == (1 if replay['violations'] else 0)
         assert doc['loops'] == replay['loops'], name
+        assert doc['verdict']['exit_code'] == code, name   # the bag's pass/fail as replay's
 
 
 def test_certified_once_on_the_driver_never_per_bag(fleet):
@@ -330,6 +330,7 @@ def test_ray_engine_gives_the_same_verdicts_as_the_local_engine(fleet):
     for name, doc in local.items():
         assert ray[name]['error'] == doc['error'], name
         assert ray[name]['loops'] == doc['loops'], name
+        assert ray[name]['verdict'] == doc['verdict'], name
     counts = _counts(log)
     (driver,) = set(counts['plan_loop'])
     assert set(counts['load_or_certify']) == {driver} and len(counts['plan_loop']) == 1

@@ -8,7 +8,8 @@ local instance or the cluster at ``--address``). The table lists every bag and l
 first; ``--json``, ``--junit`` and ``--report`` write the same facts for machines, CI systems
 and people. A bag that cannot be checked fails its own row only.
 
-Exit codes: 0 no violation in any bag, 1 at least one violation (and every bag checked),
+Exit codes: 0 no violation in any bag, 1 at least one bag ``mati replay`` would exit 1 for
+(a violation, or a broken assumption: order, persistence, delay...; every bag checked),
 2 when any bag could not be checked (missing topic, corrupt file, nothing checkable) or for
 bad input (config, options), 130 on SIGINT and 143 on SIGTERM (no output file is left
 partial: each is written under a temporary name and renamed when complete).
@@ -29,8 +30,9 @@ __all__ = ['add_arguments', 'run', 'FleetProgress', 'EXIT_TERMINATED']
 #: Exit code after SIGTERM (the shell convention 128 + 15).
 EXIT_TERMINATED = 143
 
-_EPILOG = """exit codes: 0 no violation; 1 violations found (every bag checked); 2 a bag could
-not be checked, or bad input; 130 SIGINT, 143 SIGTERM (no partial output file is left).
+_EPILOG = """exit codes: 0 no violation; 1 a bag that mati replay exits 1 for (violations, broken
+assumptions; every bag checked); 2 a bag could not be checked, or bad input; 130 SIGINT,
+143 SIGTERM (the workers stop, no output file is written).
 A local Ray instance (--engine ray without --address) starts with --jobs CPUs and stops at
 the end; --address auto or ray://host:port joins a running cluster, whose workers need
 mati_monitor installed and the bags at the same paths."""
@@ -50,6 +52,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Arguments of ``mati fleet``."""
     from mati_monitor.fleet.engines import Engine
     from mati_monitor.loops import STAMP_SOURCES
+    from mati_monitor.replay import END_OF_BAG
 
     parser.epilog = _EPILOG
     parser.formatter_class = argparse.RawDescriptionHelpFormatter
@@ -75,6 +78,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='write an HTML report (index.html and PNG plots) into DIR')
     parser.add_argument('--stamp', choices=STAMP_SOURCES,
                         help='transmission time, as in mati replay (default: per channel)')
+    parser.add_argument('--end-of-bag', choices=END_OF_BAG, default='silence',
+                        help='as in mati replay: a silence longer than the MATI at the end of '
+                             'a bag is a violation (silence, default) or not checked (ignore)')
     parser.add_argument('--no-cache', action='store_true',
                         help='neither read nor write the certificate cache')
 
@@ -191,7 +197,7 @@ def _run(args: argparse.Namespace) -> int:
     loops = tuple(resolve_topics(loop, root_topic_name) for loop in load_loops(args.config))
     plans = tuple(plan_loop(loop, use_cache=not args.no_cache) for loop in loops)
     context = FleetContext(loops=loops, plans=plans, stamp=args.stamp,
-                           report=args.report is not None)
+                           report=args.report is not None, end_of_bag=args.end_of_bag)
     started = datetime.datetime.now(datetime.UTC).replace(microsecond=0)
     clock = time.monotonic()
     spool = args.json is not None or args.junit is not None
@@ -213,8 +219,12 @@ def _run(args: argparse.Namespace) -> int:
             return caught.exit_code()
         progress.close(collector.done, collector.messages, collector.errors)
         totals = collector.totals(clock)
+        for line in collector.notes:
+            print(f'mati fleet: note: {line}', file=sys.stderr)
         for line in collector.warnings:
             print(f'mati fleet: warning: {line}', file=sys.stderr)
+        for line in collector.not_ok_lines:
+            print(f'mati fleet: {line}', file=sys.stderr)
         print(format_table(collector.sorted_rows(), totals))
         extra = {'engine': engine.value, 'config': str(args.config),
                  'started': started.isoformat()}
@@ -234,4 +244,5 @@ def _run(args: argparse.Namespace) -> int:
             return caught.exit_code()
     if totals.errors:
         return EXIT_USAGE
-    return EXIT_VIOLATIONS if totals.violations else EXIT_OK
+    # As mati replay would exit for each bag: 1 also for a broken assumption without a violation.
+    return EXIT_VIOLATIONS if totals.violations or totals.bags_not_ok else EXIT_OK

@@ -66,6 +66,8 @@ def row_key(row: LoopRow) -> tuple:
 class FleetTotals:
     """Totals of a fleet run (the ``totals`` of ``--json``).
 
+    ``bags_not_ok`` counts the bags ``mati replay`` would exit 1 for: a violation, a broken
+    assumption (order, persistence, delay, ...) or an unconfirmed live record.
     ``seconds`` is the wall time from the start of the engine to the last result;
     ``first_result_s`` the part of it until the first result came back (the engine's start-up,
     e.g. a local Ray instance, plus one bag); ``worker_cpu_s`` the CPU time the bags took in
@@ -78,6 +80,7 @@ class FleetTotals:
     loops: int
     violations: int
     bags_with_violations: int
+    bags_not_ok: int
     messages: int
     worst_ratio: float | None
     seconds: float
@@ -89,7 +92,8 @@ class FleetTotals:
         return {'bags': self.bags, 'checked': self.checked, 'errors': self.errors,
                 'loops': self.loops, 'violations': self.violations,
                 'bags_with_violations': self.bags_with_violations,
-                'messages': self.messages, 'worst_ratio': self.worst_ratio,
+                'bags_not_ok': self.bags_not_ok, 'messages': self.messages,
+                'worst_ratio': self.worst_ratio,
                 'seconds': self.seconds, 'first_result_s': self.first_result_s,
                 'worker_cpu_s': self.worker_cpu_s}
 
@@ -133,8 +137,12 @@ class FleetCollector:
         self.worker_cpu_s = 0.0
         self.violations = 0
         self.bags_with_violations = 0
+        self.bags_not_ok = 0
+        #: Replay's verdict lines of the bags that are not OK without a violation.
+        self.not_ok_lines: list[str] = []
         self.histogram = np.zeros(HIST_BINS, dtype=np.int64)
         self.warnings: list[str] = []
+        self.notes: list[str] = []
         #: time.monotonic() when the first outcome came.
         self.first_result: float | None = None
         self._worst = worst
@@ -168,7 +176,12 @@ class FleetCollector:
         bag_violations = sum(row.violations for row in rows)
         self.violations += bag_violations
         self.bags_with_violations += bag_violations > 0
+        if outcome.verdict is not None and outcome.verdict.get('exit_code'):
+            self.bags_not_ok += 1
+            if not bag_violations:
+                self.not_ok_lines.append(f'{outcome.bag.name}: {outcome.verdict["line"]}')
         self.warnings.extend(f'{outcome.bag.name}: {line}' for line in outcome.warnings)
+        self.notes.extend(f'{outcome.bag.name}: {line}' for line in outcome.skipped)
         if outcome.histogram is not None:
             self.histogram += np.asarray(outcome.histogram, dtype=np.int64)
         if self._worst and outcome.traces:
@@ -180,7 +193,8 @@ class FleetCollector:
                 heapq.heapreplace(self._heap, item)
         if self._spool is not None:
             doc = {'bag': outcome.bag.name, 'error': outcome.error,
-                   'loops': list(outcome.loops), 'files': list(outcome.bag.files),
+                   'loops': list(outcome.loops), 'verdict': outcome.verdict,
+                   'skipped': list(outcome.skipped), 'files': list(outcome.bag.files),
                    'warnings': list(outcome.warnings), 'seconds': outcome.seconds}
             data = (json.dumps(doc, allow_nan=False) + '\n').encode()
             self._spool.seek(0, 2)
@@ -216,6 +230,7 @@ class FleetCollector:
                            loops=sum(1 for row in self.rows if row.loop is not None),
                            violations=self.violations,
                            bags_with_violations=self.bags_with_violations,
+                           bags_not_ok=self.bags_not_ok,
                            messages=self.messages,
                            worst_ratio=max(ratios) if ratios else None, seconds=seconds,
                            first_result_s=first, worker_cpu_s=self.worker_cpu_s)

@@ -55,11 +55,14 @@ def format_table(rows: Sequence[LoopRow], totals: FleetTotals) -> str:
     checked = f'{totals.checked} of {totals.bags} bag(s) checked'
     if totals.errors:
         checked += f', {totals.errors} could not be checked'
+    others = totals.bags_not_ok - totals.bags_with_violations
+    broken = (f'; {others} bag(s) NOT OK without a violation (a broken assumption or an '
+              'unconfirmed live record, as mati replay says)') if others else ''
     if totals.violations:
         lines.append(f'verdict: {totals.violations} violation(s) of the MATI in '
-                     f'{totals.bags_with_violations} bag(s); {checked}')
+                     f'{totals.bags_with_violations} bag(s){broken}; {checked}')
     else:
-        lines.append(f'verdict: no violation of the MATI; {checked}')
+        lines.append(f'verdict: no violation of the MATI{broken}; {checked}')
     return '\n'.join(lines)
 
 
@@ -155,6 +158,15 @@ def _suite(number: int, doc: dict, timestamp: str, hostname: str) -> ET.Element:
                              time=f'{seconds:.3f}')
         ET.SubElement(case, 'error', message=doc['error'], type='BagError').text = doc['error']
         errors = 1
+    summary = doc.get('verdict') or {}
+    if summary.get('exit_code') and not any(loop['violations'] for loop in doc['loops']):
+        # NOT OK without a violation (mati replay exits 1): a broken assumption or an
+        # unconfirmed live record; one testcase carries replay's verdict line.
+        case = ET.SubElement(suite, 'testcase', name='replay verdict', classname=doc['bag'],
+                             time='0.000')
+        ET.SubElement(case, 'failure', message=summary.get('line', 'NOT OK'),
+                      type='NotOk').text = summary.get('line', 'NOT OK')
+        failures += 1
     for loop in doc['loops']:
         case = ET.SubElement(suite, 'testcase', name=f'loop {loop["name"]}',
                              classname=doc['bag'],
@@ -165,7 +177,7 @@ def _suite(number: int, doc: dict, timestamp: str, hostname: str) -> ET.Element:
             failures += 1
     ET.SubElement(suite, 'system-out').text = ''
     ET.SubElement(suite, 'system-err').text = '\n'.join(doc['warnings'])
-    tests = max(1, len(doc['loops'])) if doc['error'] is None else 1
+    tests = len(suite.findall('testcase'))
     suite.attrib.update(name=doc['bag'], tests=str(tests), failures=str(failures),
                         errors=str(errors), skipped='0', time=f'{seconds:.3f}',
                         timestamp=timestamp, hostname=hostname, id=str(number),
@@ -187,8 +199,9 @@ def write_junit(path: Path, collector: FleetCollector, totals: FleetTotals,
     hostname = socket.gethostname() or 'localhost'
 
     # The root's counts from the rows, so that the suites can be streamed after it.
-    tests = len(collector.rows)
-    failures = sum(1 for row in collector.rows if row.violations)
+    extra = totals.bags_not_ok - totals.bags_with_violations   # 'replay verdict' testcases
+    tests = len(collector.rows) + extra
+    failures = sum(1 for row in collector.rows if row.violations) + extra
     errors = sum(1 for row in collector.rows if row.error is not None)
 
     def write(stream: IO) -> None:

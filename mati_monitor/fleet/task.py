@@ -46,12 +46,15 @@ class FleetContext:
         ``--stamp`` override.
     report : bool
         Whether to compute the histogram and the trace for ``--report``.
+    end_of_bag : {'silence', 'ignore'}
+        As ``mati replay --end-of-bag``.
     """
 
     loops: tuple[LoopConfig, ...]
     plans: tuple[LoopPlan, ...]
     stamp: str | None = None
     report: bool = False
+    end_of_bag: str = 'silence'
 
 
 @dataclass(frozen=True)
@@ -92,6 +95,12 @@ class BagOutcome:
         Per loop, the dict of ``mati replay --json`` (JSON-safe: NaN as None).
     warnings : tuple of str
         Coverage warnings of replay (mostly malformed messages).
+    skipped : tuple of str
+        Notes on loops none of whose topics the bag has (skipped, as ``mati replay`` does).
+    verdict : dict or None
+        Replay's verdict of the bag (:func:`mati_monitor.replay.verdict`): its
+        ``exit_code`` is 1 for a violation, a broken assumption (order, persistence, delay...)
+        or a live record replay cannot confirm, as ``mati replay BAG`` would exit.
     messages : int
         Messages of the loops' topics read.
     seconds : float
@@ -110,6 +119,8 @@ class BagOutcome:
     error: str | None
     loops: tuple[dict, ...] = ()
     warnings: tuple[str, ...] = ()
+    skipped: tuple[str, ...] = ()
+    verdict: dict | None = None
     messages: int = 0
     seconds: float = 0.0
     cpu_s: float = 0.0
@@ -174,13 +185,17 @@ def check_bag(index: int, bag: FleetBag, context: FleetContext) -> BagOutcome:
         checkable interval is the bag's ``error`` (exit code 2 of ``mati fleet``), as
         ``mati replay`` would refuse it.
     """
-    from mati_monitor.replay import check_coverage, json_safe, replay_bags
+    from mati_monitor.replay import check_coverage, json_safe, replay_bags, verdict
 
     start, cpu = time.perf_counter(), time.process_time()
     try:
+        skipped: list[str] = []
+        # As mati replay BAG without --loop: a loop absent from the bag is skipped, noted.
         results = replay_bags(bag.files, context.loops, stamp=context.stamp,
-                              plans=context.plans)
+                              plans=context.plans, end_of_bag=context.end_of_bag,
+                              on_skip=skipped.append)
         warnings = tuple(check_coverage(results))
+        summary = json_safe(verdict(results).as_dict())
         loops = tuple(json_safe(result.as_dict()) for result in results)
         histogram = _histogram(results) if context.report else None
         traces = tuple(_trace(result) for result in results) if context.report else ()
@@ -192,6 +207,7 @@ def check_bag(index: int, bag: FleetBag, context: FleetContext) -> BagOutcome:
                                                f'{type(exc).__name__}: {exc}'),
                           seconds=time.perf_counter() - start)
     return BagOutcome(index, bag, None, loops=loops, warnings=warnings,
+                      skipped=tuple(skipped), verdict=summary,
                       messages=sum(result.messages + result.malformed for result in results),
                       seconds=time.perf_counter() - start,
                       cpu_s=time.process_time() - cpu, histogram=histogram, traces=traces)
