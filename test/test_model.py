@@ -1,7 +1,10 @@
 """Model files: the ZOH derivation of (A, E, C, F) against a simulation, and bad input."""
 
+import re
+
 import numpy as np
 import pytest
+import yaml
 
 from mati_monitor.certify.model import load_model, ncs_from_plant_controller, parse_model
 from mati_monitor.errors import ModelError
@@ -184,3 +187,54 @@ def test_messages_stay_short_for_huge_values():
     with pytest.raises(ModelError) as info:
         parse_model(_with(('plant', 'A'), nested), 'bad.yaml')
     assert len(str(info.value)) < 300
+
+
+# -- issue 12 "The model file" ------------------------------------------------------------------
+def _sd_four_outputs(**network):
+    return {'plant': {'A': [[-1, 0, 0, 0], [0, -2, 0, 0], [0, 0, -3, 0], [0, 0, 0, -4]],
+                      'B': [[1], [0], [1], [0]], 'C': np.eye(4).tolist()},
+            'controller': {'D': [[-0.1, 0, -0.1, 0]]},
+            'network': dict({'networked': 'outputs', 'protocol': 'sampled-data'}, **network),
+            'certify': {'delta': 0.1}}
+
+
+@pytest.mark.parametrize('network', [{'nodes': 1}, {}, {'nodes': [[0, 1, 2, 3]]}],
+                         ids=['nodes-1', 'omitted', 'partition'])
+def test_sampled_data_is_one_node_with_every_signal(network):
+    model = parse_model(_sd_four_outputs(**network), 'sd.yaml')
+    assert model.nodes == ((0, 1, 2, 3),) and model.protocol.name == 'sampled-data'
+
+
+def test_nodes_may_be_omitted_only_for_sampled_data():
+    doc = _sd_four_outputs()
+    doc['network']['protocol'] = 'TOD'
+    with pytest.raises(ModelError, match='network.nodes is missing'):
+        parse_model(doc, 'm.yaml')
+
+
+@pytest.mark.parametrize('count', [1, 2, 3, 5, 9])
+def test_a_suggested_partition_is_itself_valid(count):
+    doc = _sd_four_outputs(nodes=count)
+    doc['network']['protocol'] = 'TOD'
+    with pytest.raises(ModelError, match='partition such as') as info:
+        parse_model(doc, 'm.yaml')
+    suggestion = re.search(r'partition such as (\[\[.*?\]\])', str(info.value)).group(1)
+    doc['network']['nodes'] = yaml.safe_load(suggestion)
+    model = parse_model(doc, 'm.yaml')
+    assert len(model.nodes) == (count if count < 4 else 3)   # at most 4 signals
+
+
+def test_unstable_loop_names_the_closed_loop_not_the_plant():
+    doc = _with(('controller', 'D'), [[1.5]])
+    with pytest.raises(ModelError, match=r'the closed loop without the network \(e = 0: plant '
+                                         r'and controller connected directly\) has the '
+                                         r'eigenvalue'):
+        parse_model(doc, 'bad.yaml')
+
+
+def test_flat_B_is_the_column_it_must_be():
+    # Documented leniency (README): B: [0, 1, 0, 0] for a 4-state plant is the 4 x 1 column.
+    column = _sd_four_outputs(nodes=1)
+    flat = _sd_four_outputs(nodes=1)
+    flat['plant']['B'] = [1, 0, 1, 0]
+    assert parse_model(flat, 'f.yaml').digest == parse_model(column, 'c.yaml').digest

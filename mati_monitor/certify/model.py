@@ -42,12 +42,12 @@ from typing import Any
 
 import numpy as np
 
-from mati_monitor.certify.protocol import Protocol, make_protocol
+from mati_monitor.certify.protocol import Protocol, is_sampled_data, make_protocol
 from mati_monitor.errors import ModelError, finite_number, shown
 from mati_monitor.yamlfile import read_yaml
 
 __all__ = ['LinearNCS', 'Model', 'load_model', 'parse_model', 'ncs_from_plant_controller',
-           'with_protocol', 'NETWORKED_CHOICES']
+           'with_protocol', 'suggest_partition', 'NETWORKED_CHOICES']
 
 NETWORKED_CHOICES = ('outputs', 'inputs', 'both')
 
@@ -238,7 +238,9 @@ def ncs_from_plant_controller(plant: dict, controller: dict, networked: str,
     n_p = Ap.shape[0]
     Bp = _matrix(plant['B'], f'{where}: plant.B')
     if Bp.shape[0] != n_p and Bp.shape == (1, n_p):
-        Bp = Bp.T.copy()  # a column written as a flat list
+        # Documented leniency (README): a flat list is a column when that is the only shape
+        # that fits (B of one input), so B: [0, 1, 0, 0] is the 4 x 1 column.
+        Bp = Bp.T.copy()
     _check_shape(Bp, (n_p, Bp.shape[1]), f'{where}: plant.B')
     n_u = Bp.shape[1]
     Cp = _matrix(plant['C'], f'{where}: plant.C') if 'C' in plant else _eye(n_p)
@@ -314,12 +316,27 @@ def _ncs_direct(section: Any, where: str) -> LinearNCS:
     return LinearNCS(_floats(A), _floats(E), _floats(C), _floats(F), exact)
 
 
-def _nodes(value: Any, n_e: int, where: str) -> tuple[tuple[int, ...], ...]:
+def suggest_partition(count: int, n_e: int) -> str:
+    """A valid partition of ``n_e`` signals into ``count`` nodes, as YAML (for messages)."""
+    count = max(1, min(count, n_e))
+    parts = [[i] for i in range(count - 1)] + [list(range(count - 1, n_e))]
+    return '[' + ', '.join('[' + ', '.join(map(str, part)) + ']' for part in parts) + ']'
+
+
+def _nodes(value: Any, n_e: int, where: str,
+           sampled_data: bool = False) -> tuple[tuple[int, ...], ...]:
     if isinstance(value, int) and not isinstance(value, bool):
+        if sampled_data and value == 1:
+            return (tuple(range(n_e)),)   # one node sends everything
         if value != n_e:
+            if 1 <= value < n_e:
+                hint = (f'give a partition such as {suggest_partition(value, n_e)} '
+                        f'({value} node(s))')
+            else:
+                hint = (f'at most {n_e} node(s): nodes: {n_e} (one signal per node) or a '
+                        f'partition such as {suggest_partition(n_e - 1, n_e)}')
             raise ModelError(f'{where}: network.nodes: {value} means one signal per node, but '
-                             f'the networked vector has {n_e} signal(s); give a partition '
-                             'such as [[0], [1, 2]]')
+                             f'the networked vector has {n_e} signal(s); {hint}')
         return tuple((i,) for i in range(n_e))
     if not isinstance(value, list) or not value:
         raise ModelError(f'{where}: network.nodes must be an integer or a list of lists of '
@@ -355,13 +372,17 @@ def _deltas(value: Any, where: str) -> tuple[float, ...]:
     return tuple(out)
 
 
-def _check_hurwitz(ncs: LinearNCS, where: str) -> None:
+def _check_hurwitz(ncs: LinearNCS, where: str, from_plant: bool) -> None:
     eig = np.linalg.eigvals(ncs.A)
     worst = eig[np.argmax(eig.real)]
     if worst.real >= 0.0:
-        raise ModelError(f'{where}: the loop is not stable without the network: A has the '
-                         f'eigenvalue {worst:.4g} with real part >= 0 (design the controller '
-                         'for the plant first)')
+        # Not plant.A: the matrix A of eq. eq_sys_lin is plant and controller connected
+        # directly (e = 0).
+        what = ('plant and controller connected directly' if from_plant else 'ncs.A')
+        raise ModelError(f'{where}: the loop is not stable without the network: the closed '
+                         f'loop without the network (e = 0: {what}) has the eigenvalue '
+                         f'{worst:.4g} with real part >= 0 (design the controller for the '
+                         'plant first)')
 
 
 def _canonical(obj: Any) -> Any:
@@ -464,12 +485,14 @@ def parse_model(data: Any, source: str = 'model', default_name: str = 'model') -
             if 'controller' in data:
                 raise ModelError(f'{where}: controller goes with plant, not with ncs')
             loop = _ncs_direct(data['ncs'], where)
-        _check_hurwitz(loop, where)
+        _check_hurwitz(loop, where, forms[0] == 'plant')
         n_e = loop.n_e
         kind = 'linear'
-    if 'nodes' not in network:
+    sampled_data = is_sampled_data(network['protocol'])
+    if 'nodes' not in network and not sampled_data:
         raise ModelError(f'{where}: network.nodes is missing (an integer or a partition)')
-    nodes = _nodes(network['nodes'], n_e, where)
+    # Sampled data is one node that sends every networked signal: nodes may be omitted or 1.
+    nodes = _nodes(network.get('nodes', 1), n_e, where, sampled_data)
     try:
         protocol = make_protocol(network['protocol'], len(nodes))
     except ModelError as exc:

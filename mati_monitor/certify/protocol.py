@@ -21,12 +21,24 @@ from typing import Any
 from mati_monitor.errors import ModelError, finite_number, shown
 
 __all__ = ['Protocol', 'make_protocol', 'persistent', 'lambda_upper', 'is_checked',
-           'PROTOCOL_NAMES']
+           'is_sampled_data', 'PROTOCOL_NAMES']
 
 PROTOCOL_NAMES = ('TOD', 'RR', 'persistent', 'sampled-data')
 
 #: Protocols whose assumption a passive monitor can see in the stamps.
 _CHECKED = ('RR', 'persistent', 'sampled-data')
+
+
+def is_sampled_data(spec: Any) -> bool:
+    """Whether a model file's ``protocol`` value names sampled data (case-insensitive)."""
+    return isinstance(spec, str) and _key(spec) in _SAMPLED_DATA_NAMES
+
+
+def _key(spec: str) -> str:
+    return spec.strip().lower().replace('_', '-')
+
+
+_SAMPLED_DATA_NAMES = ('sampled-data', 'sd', 'sampled')
 
 
 def is_checked(name: str) -> bool:
@@ -187,13 +199,13 @@ def make_protocol(spec: Any, nodes: int) -> Protocol:
     if not isinstance(spec, str):
         raise ModelError(f'unknown protocol {shown(spec)}: expected TOD, RR, sampled-data, '
                          '{persistent: N} or a mapping {lambda, M_W, alpha_W}')
-    key = spec.strip().lower().replace('_', '-')
+    key = _key(spec)
     lam = lambda_upper(nodes)
     if key == 'tod':
         return Protocol('TOD', nodes, lam, 1.0, 1.0)
     if key in ('rr', 'round-robin'):
         return Protocol('RR', nodes, lam, math.sqrt(nodes), 1.0, M_W2_exact=Fraction(nodes))
-    if key in ('sampled-data', 'sd', 'sampled'):
+    if key in _SAMPLED_DATA_NAMES:
         if nodes != 1:
             raise ModelError(f'protocol sampled-data needs exactly one node, found {nodes}: '
                              'with several nodes use TOD or RR')
