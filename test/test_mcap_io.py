@@ -562,7 +562,11 @@ def test_recover_skips_a_damaged_chunk_and_keeps_the_later_ones(tmp_path, capsys
         assert [(m.topic, m.data) for m in bag.messages()] == [(m[0], m[2]) for m in expected]
     result.path.unlink()
     code, out, _ = _recover_cli(capsys, damaged)
-    assert code == 0 and out.endswith(', 1 damaged chunk(s) skipped\n')
+    first, second = out.splitlines()
+    assert code == 0 and first.endswith(', 1 damaged chunk(s) skipped')
+    # The recovered .part is renamed, so that the node stops listing it at start.
+    assert second.startswith(f'{damaged} renamed to {damaged.name}.recovered')
+    assert not damaged.exists()
 
 
 def test_qos_for_gives_each_channel_its_publishers_profile(tmp_path):

@@ -176,10 +176,19 @@ class EventRecorder:
         """Messages and bytes (with the per-message charge) in the ring buffer."""
         return len(self._buffer), self._buffer_bytes
 
+    def _open_path(self) -> Path | None:
+        """The file being written (a write error such as ENOSPC names none itself)."""
+        writer = self._writer
+        if writer is None and self._split is not None:
+            writer = getattr(self._split, '_writer', None)
+        return None if writer is None else writer.temp_path
+
     def _fail(self, exc: BaseException) -> None:
         reason = getattr(exc, 'strerror', None) or str(exc) or type(exc).__name__
-        where = getattr(exc, 'filename', None)
-        self.error = reason + (f' ({where})' if where else '')
+        # A failed write() carries no file name: name the file being written, else the
+        # loop's folder, so that the log line says where the disk is full.
+        where = getattr(exc, 'filename', None) or self._open_path() or self.directory
+        self.error = f'{reason} ({where})'
         self._buffer.clear()
         self._buffer_bytes = 0
         writer, self._writer = self._writer, None
@@ -275,7 +284,18 @@ class EventRecorder:
         while path.exists() or path.with_name(path.name + PART_SUFFIX).exists():
             path = self.directory / f'{name[:-len(".mcap")]}_{number}.mcap'
             number += 1
-        writer = BagWriter(path, **self._writer_options)
+        try:
+            writer = BagWriter(path, **self._writer_options)
+        except OSError:
+            # Nothing to recover from a file whose header did not fit (a full disk): do not
+            # leave it as a .part that the next start would warn about.
+            part = path.with_name(path.name + PART_SUFFIX)
+            try:
+                if part.stat().st_size < 64:
+                    part.unlink()
+            except OSError:
+                pass
+            raise
         self._writer = writer
         self._window_start = now_ns
         self._window_end = now_ns

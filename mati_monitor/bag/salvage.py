@@ -139,7 +139,12 @@ def recover(path: str | os.PathLike, out: str | os.PathLike | None = None) -> Re
     try:
         return _recover(source, target, mm, size)
     finally:
-        mm.close()
+        try:
+            mm.close()
+        except BufferError:
+            # A view of the map is still referenced by the traceback of the error being
+            # raised (e.g. ENOSPC while copying a chunk): the map closes when it is freed.
+            pass
 
 
 def _recover(source: Path, target: Path, mm: mmap.mmap, size: int) -> RecoverResult:
@@ -183,15 +188,27 @@ def _recover(source: Path, target: Path, mm: mmap.mmap, size: int) -> RecoverRes
         except BaseException as exc:
             if writer is not None:
                 writer.abandon()
-                writer.temp_path.unlink(missing_ok=True)
-            staging.unlink(missing_ok=True)
+            # Also when BagWriter failed in its constructor (a full disk at the header): its
+            # file, <staging>.part, exists already and must not be left behind (0 bytes).
+            _unlink_quietly(staging.with_name(staging.name + PART_SUFFIX))
+            _unlink_quietly(staging)
             if isinstance(exc, OSError) and not isinstance(exc, MatiError):
                 raise BagError(f'{target}: cannot write: {exc.strerror or exc}') from None
             raise
         return RecoverResult(writer.message_count, target, lost, damaged)
     finally:
         del arr
-        mv.release()
+        try:
+            mv.release()
+        except BufferError:
+            pass  # as above: freed with the traceback that holds a slice of it
+
+
+def _unlink_quietly(path: Path) -> None:
+    try:
+        path.unlink(missing_ok=True)
+    except OSError:
+        pass  # cleaning up after a failure: keep the first error
 
 
 class _Rewriter:
