@@ -225,6 +225,12 @@ def test_batch_reactor_rr_target():
     assert proof.ok and 0.055 < constant_interval_limit(model)
 
 
+def test_batch_reactor_rr_above_the_limit_is_not_proven():
+    model = _model('batch_reactor_rr')
+    proof, _ = DiscreteProblem(model).prove(1.002 * constant_interval_limit(model), 0.0, 0.001)
+    assert not proof.ok
+
+
 def test_unsupported_protocols_refuse():
     with pytest.raises(DiscreteNotSupportedError, match='TOD is not supported'):
         DiscreteProblem(_model('example2_tod'))
