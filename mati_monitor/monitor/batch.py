@@ -402,14 +402,18 @@ class BatchPath:
         had_open = bool(open_mask) and total > 0
         if total:
             closed_masks = np.concatenate(([open_mask], masks[:-1])) if had_open else masks[:-1]
-            closed_stamps = np.concatenate(([self._last], sent[:-1])) if had_open \
-                else sent[:-1]
-            closed_first = np.concatenate(([open_chans[0]], senders[:-1])) if had_open \
-                else senders[:-1]
             closed_at = at_fresh if had_open else at_fresh[1:]
         else:
             closed_masks = closed_at = np.zeros(0, dtype=np.int64)
         closures = closed_masks.size
+        open_stamp = self._last
+
+        def stamp_and_first(closed: int) -> tuple[int, int]:
+            """The stamp and the first channel of a closed transmission."""
+            if had_open and closed == 0:
+                return open_stamp, open_chans[0]
+            own = closed - had_open
+            return int(sent[own]), int(senders[own])
 
         def channels_of(closed: int) -> list[int]:
             """The channels that carried a closed transmission, in arrival order."""
@@ -438,20 +442,24 @@ class BatchPath:
                                      np.array(self._rr_next, dtype=np.intp))
             rr_cand = (broken & (rr_prev >= 0) & single) | ~single
             rr_end = int(reached[-1])
-        # Persistence counts over the closed transmissions.
+        # Persistence counts over the closed transmissions: per node slot, the runs of
+        # transmissions without it between its own (the first from its count so far, the
+        # last one still open); a run of N or more breaks persistence N at its N-th.
         since = self._since if self._since is not None or not total else [0] * len(self._nodes)
         broke = []
         if closures:
-            index = np.arange(closures)
             for slot in range(len(since)):
-                sent_by = (closed_masks >> slot) & 1 == 1
-                last_sent = np.where(sent_by, index, -1 - since[slot])
-                counts = index - np.maximum.accumulate(last_sent)
-                self._max_run = max(self._max_run, int(counts.max()))
-                since[slot] = int(counts[-1])
+                sent_at = np.flatnonzero(closed_masks & (1 << slot))
+                previous = np.concatenate(([-1 - since[slot]], sent_at))
+                runs = np.concatenate((sent_at, [closures])) - previous - 1
+                self._max_run = max(self._max_run, int(runs.max()))
+                since[slot] = int(runs[-1])
                 if self._pn is not None:
-                    broke += [(closed, slot) for closed in
-                              np.flatnonzero(persistence_broken(counts, self._pn)).tolist()]
+                    # A run of N or more reaches N once, N transmissions after its start
+                    # (before this block: reported already).
+                    reaches = persistence_broken(np.minimum(runs, self._pn), self._pn)
+                    broke += [(start + self._pn, slot) for start in previous[reaches].tolist()
+                              if start + self._pn >= 0]
             self._sent_nodes |= int(np.bitwise_or.reduce(closed_masks))
             broke.sort()
 
@@ -495,7 +503,6 @@ class BatchPath:
         for closed, slot in broke:
             broke_at.setdefault(closed, []).append(slot)
             flagged[closed_at[closed]] = True
-        fresh_no = np.cumsum(fresh)  # new transmissions up to each message
         error_start, warn_start = self._error_until, self._warn_until
         found_at = np.flatnonzero(flagged).tolist()
         found, error_ends, warn_ends = [], [], []
@@ -506,17 +513,17 @@ class BatchPath:
             if slow is not None and slow[at]:
                 out = self._delay_events(stamp, int(delay[at]), chan.name, out)
             if fresh[at]:
-                own = int(fresh_no[at]) - 1
+                own = int(np.searchsorted(at_fresh, at))  # its number among the new
                 closed = own - 1 + had_open
                 if closed >= 0:
-                    closed_stamp = int(closed_stamps[closed])
+                    closed_stamp, closed_first = stamp_and_first(closed)
                     if rr_cand is not None and rr_cand[closed]:
                         self._rr_pos = None if rr_prev[closed] < 0 else int(rr_prev[closed])
                         out = self._rr_check(closed_stamp, int(closed_masks[closed]),
                                              channels_of(closed), out)
                     for slot in broke_at.get(closed, ()):
                         out.append(self._persistence_event(
-                            closed_stamp, slot, channels[int(closed_first[closed])].name))
+                            closed_stamp, slot, channels[closed_first].name))
                 if own >= first:
                     prev = channels[int(senders[own - 1]) if own else last_ch]
                     interval = int(intervals[own])
@@ -536,16 +543,23 @@ class BatchPath:
         # The level after each message that can change it (a new transmission or a
         # candidate): the clock and the newest base as left by the transmissions up to it,
         # the latches as left by the candidates up to it.
-        active = np.flatnonzero(fresh | flagged) if found_at else at_fresh
+        base = silence_base(sent, recv[at_fresh])
+        if total and self._clock <= base[0] and bool((base[1:] >= base[:-1]).all()):
+            clocks = base  # the usual case: the clock follows the transmissions
+        else:
+            clocks = np.maximum.accumulate(np.maximum(base, self._clock))
+        if not found_at or bool(fresh[found_at].all()):
+            active, newest_base, clock = at_fresh, base, clocks  # the usual case
+        else:
+            active = np.flatnonzero(fresh | flagged)
+            # New transmissions up to each message (0: before the first).
+            newest_no = np.searchsorted(at_fresh, active, side='right')
+            old_base = 0 if self._newest_base is None else self._newest_base
+            newest_base = np.concatenate(([old_base], base))[newest_no]
+            clock = np.concatenate(([self._clock], clocks))[newest_no]
         if not active.size:
             self._tx_mask, self._tx_chans = open_mask, open_chans
             return
-        base = silence_base(sent, recv[at_fresh])
-        clocks = np.maximum.accumulate(np.maximum(base, self._clock))
-        newest_no = fresh_no[active]  # 0: before the first new transmission
-        old_base = 0 if self._newest_base is None else self._newest_base
-        newest_base = np.concatenate(([old_base], base))[newest_no]
-        clock = np.concatenate(([self._clock], clocks))[newest_no]
         if found_at:
             marks = np.zeros(stamps.size, dtype=np.intp)
             marks[found_at] = np.arange(1, len(found_at) + 1)
@@ -554,8 +568,8 @@ class BatchPath:
             warn_until = np.array([warn_start, *warn_ends], dtype=np.int64)[latest]
         else:
             error_until, warn_until = error_start, warn_start
-        level = level_code(clock - newest_base, clock, error_until, warn_until, self._mati,
-                           self._warn)
+        gap = 0 if clock is newest_base else clock - newest_base
+        level = level_code(gap, clock, error_until, warn_until, self._mati, self._warn)
         change = np.empty(active.size, dtype=bool)
         change[0] = level[0] != int(self._level)
         np.not_equal(level[1:], level[:-1], out=change[1:])
