@@ -165,7 +165,9 @@ def main(argv: list[str] | None = None) -> int:
               f'{bag.stat().st_size / 1e6:.1f} MB, {bag}'
               + (f' (written in {written:.1f} s, not timed)' if written else ' (reused)'))
 
-        steps = planned_steps(count)
+        # Measuring starts at the second message, which completes the set of topics
+        # (start_when_all_channels): its intervals are those after it.
+        steps = planned_steps(count)[1:]
         planned_violations = int(np.count_nonzero(steps > MATI_S * 1e9))
         planned_warnings = int(np.count_nonzero((steps >= 0.8 * MATI_S * 1e9)
                                                 & (steps <= MATI_S * 1e9)))
@@ -174,10 +176,10 @@ def main(argv: list[str] | None = None) -> int:
         import json
         loop = json.loads(text)['loops'][0]
         if (len(loop['violations']) != planned_violations or loop['warnings'] !=
-                planned_warnings or loop['transmissions'] != count):
+                planned_warnings or loop['transmissions'] != count - 1):
             sys.exit(f'wrong verdict: {len(loop["violations"])} violations, '
                      f'{loop["warnings"]} warnings, {loop["transmissions"]} transmissions; '
-                     f'planned {planned_violations}, {planned_warnings}, {count}')
+                     f'planned {planned_violations}, {planned_warnings}, {count - 1}')
 
         start = time.perf_counter()
         child = subprocess.run([sys.executable, '-m', 'mati_monitor.cli', 'replay', str(bag),
