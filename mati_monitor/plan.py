@@ -16,6 +16,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from mati_monitor.certify import Verified, load_model, load_or_certify, require
+from mati_monitor.certify.display import format_down, format_up
 from mati_monitor.certify.model import Model, with_protocol
 from mati_monitor.certify.protocol import persistent
 from mati_monitor.errors import CertificationError, ConfigError
@@ -192,13 +193,15 @@ def plan_loop(loop: LoopConfig, use_cache: bool = True,
                     mati_by_n=_mati_by_n(model, delta, best.mati_s, use_cache, log),
                     max_delay_s=loop.max_delay_s, stamp_tolerance_s=loop.stamp_tolerance_s)
     if log:
-        log(f'loop {loop.name}: MATI {best.mati_s:.6g} s (delta={delta:g}, k={best.k:.4g}, '
-            f'gamma={best.gamma:.6g}, L={best.L:.6g}, protocol {model.protocol.name}, '
+        # Rounded down (MATIs) and up (gamma, L): a log line never claims more than checked.
+        log(f'loop {loop.name}: MATI {format_down(best.mati_s, 6)} s (delta={delta:g}, '
+            f'k={best.k:.4g}, gamma={format_up(best.gamma, 6)}, L={format_up(best.L, 6)}, '
+            f'protocol {model.protocol.name}, '
             f'verified {best.verified}; certificate {origin})')
         if not plan.protocol_checked:
             log(f'loop {loop.name}: protocol {model.protocol.name}: assumed, not observable '
                 'by a passive monitor')
         if plan.mati_by_n:
             log(f'loop {loop.name}: MATI for persistence ' + ', '.join(
-                f'N={n}: {mati:.6g} s' for n, mati in plan.mati_by_n))
+                f'N={n}: {format_down(mati, 6)} s' for n, mati in plan.mati_by_n))
     return plan

@@ -23,17 +23,18 @@ from mati_monitor.certify.backend import Backend, backend_for
 from mati_monitor.certify.bound import mati_bound
 from mati_monitor.certify.certificate import Certificate, DeltaResult
 from mati_monitor.certify.engine import certify, load_or_certify, recheck, require
-from mati_monitor.certify.model import LinearNCS, Model, load_model, parse_model
+from mati_monitor.certify.model import LinearNCS, Model, load_model, parse_model, with_protocol
 from mati_monitor.certify.point import KPoint, Verified
 from mati_monitor.certify.polynomial import Polynomial
 from mati_monitor.certify.polynomial_loop import PolynomialLoop
-from mati_monitor.certify.protocol import Protocol, make_protocol
+from mati_monitor.certify.protocol import Protocol, is_checked, make_protocol, persistent
 from mati_monitor.certify.search import SearchResult, search_k
 
 __all__ = ['Backend', 'backend_for', 'mati_bound', 'Certificate', 'DeltaResult', 'certify',
            'load_or_certify', 'recheck', 'require', 'LinearNCS', 'Model', 'load_model',
            'parse_model', 'KPoint', 'Verified', 'Polynomial', 'PolynomialLoop', 'Protocol',
-           'make_protocol', 'SearchResult', 'search_k', 'LmiProgram', 'SosProgram']
+           'make_protocol', 'persistent', 'is_checked', 'with_protocol', 'SearchResult',
+           'search_k', 'LmiProgram', 'SosProgram']
 
 _LAZY = {'LmiProgram': 'mati_monitor.certify.lmi', 'SosProgram': 'mati_monitor.certify.sos'}
 

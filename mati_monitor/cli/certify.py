@@ -10,40 +10,13 @@ import argparse
 import json
 import math
 import sys
-from decimal import ROUND_CEILING, ROUND_FLOOR, Decimal
 from pathlib import Path
 
+from mati_monitor.certify.display import format_down, format_up
 from mati_monitor.errors import EXIT_OK, EXIT_USAGE
 
 __all__ = ['add_arguments', 'run', 'format_table', 'positive_float', 'step_float',
            'format_down', 'format_up']
-
-
-def _format_directed(value: float, digits: int, rounding: str) -> str:
-    if not math.isfinite(value):
-        return str(value)
-    exact = Decimal(value)    # the double's exact value: no rounding before ours
-    if exact == 0:
-        return '0'
-    quantum = Decimal(1).scaleb(exact.adjusted() - digits + 1)
-    text = format(exact.quantize(quantum, rounding=rounding).normalize(), 'g')
-    # normalize() may write 100 as 1E+2; plain digits read better in a table.
-    return format(float(text), 'g') if 'E' in text.upper() else text
-
-
-def format_down(value: float, digits: int = 4) -> str:
-    """``value`` to ``digits`` significant digits, rounded towards minus infinity.
-
-    A printed MATI must never exceed the certified one (``.4g`` rounds to nearest: 0.477571
-    would print as 0.4776).
-    """
-    return _format_directed(value, digits, ROUND_FLOOR)
-
-
-def format_up(value: float, digits: int = 4) -> str:
-    """``value`` to ``digits`` significant digits, rounded towards plus infinity (for gamma
-    and L: a smaller printed value would read as a better certificate)."""
-    return _format_directed(value, digits, ROUND_CEILING)
 
 
 def positive_float(text: str) -> float:
