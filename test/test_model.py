@@ -226,9 +226,9 @@ def test_a_suggested_partition_is_itself_valid(count):
 
 def test_unstable_loop_names_the_closed_loop_not_the_plant():
     doc = _with(('controller', 'D'), [[1.5]])
-    with pytest.raises(ModelError, match=r'the closed loop without the network \(e = 0: plant '
-                                         r'and controller connected directly\) has the '
-                                         r'eigenvalue'):
+    with pytest.raises(ModelError, match=r'not stable without the network: the closed loop '
+                                         r'\(e = 0: plant and controller connected directly\) '
+                                         r'has the eigenvalue'):
         parse_model(doc, 'bad.yaml')
 
 

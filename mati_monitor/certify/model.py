@@ -380,9 +380,8 @@ def _check_hurwitz(ncs: LinearNCS, where: str, from_plant: bool) -> None:
         # directly (e = 0).
         what = ('plant and controller connected directly' if from_plant else 'ncs.A')
         raise ModelError(f'{where}: the loop is not stable without the network: the closed '
-                         f'loop without the network (e = 0: {what}) has the eigenvalue '
-                         f'{worst:.4g} with real part >= 0 (design the controller for the '
-                         'plant first)')
+                         f'loop (e = 0: {what}) has the eigenvalue {worst:.4g} with real part '
+                         '>= 0 (design the controller for the plant first)')
 
 
 def _canonical(obj: Any) -> Any:
