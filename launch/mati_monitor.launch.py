@@ -21,7 +21,9 @@ def _node(context):
     overrides = {}
     config = LaunchConfiguration('config').perform(context)
     if config:
-        overrides['config'] = config
+        # launch_ros passes this override in a temporary params file, against which the node
+        # would resolve a relative path: make it relative to where `ros2 launch` runs.
+        overrides['config'] = os.path.abspath(os.path.expanduser(config))
     sim_time = LaunchConfiguration('use_sim_time').perform(context).strip().lower()
     if sim_time:
         if sim_time not in ('true', 'false'):

@@ -266,7 +266,8 @@ def test_sigint_during_certification_exits_cleanly(tmp_path, config_dir, delay):
     shutil.copy(config_dir / 'example2_tod.yaml', tmp_path / 'example2_tod.yaml')
     path = tmp_path / 'cert_loops.yaml'
     path.write_text('loops:\n  - name: lp\n    model: example2_tod.yaml\n    delta: 0.1\n'
-                    '    channels:\n      - {topic: /t/x1, node: 0, type: std_msgs/msg/Header}\n')
+                    '    channels:\n      - {topic: /t/x1, node: 0, type: std_msgs/msg/Header}\n'
+                    '      - {topic: /t/x2, node: 1, type: std_msgs/msg/Header}\n')
     proc = start_node(path, next_domain_id(), tmp_path / 'cache', record='off',
                       use_certificate_cache='false')
     time.sleep(delay)
@@ -314,14 +315,22 @@ def test_discovered_headerless_type_fails_only_that_channel(tmp_path):
     assert len(errors) == 1 and '/t/x2' in errors[0], out
 
 
-def test_silent_channel_is_named_once_the_loop_transmits(running):
+def test_silent_channel_keeps_the_loop_stale_and_is_named(running):
+    # Measuring starts only once every channel delivered (and matched a publisher): until
+    # then the loop is STALE, no interval counts, and the status names the silent channel.
     _, probe = running()
     _stream(probe, 10, 0.03, topics=('/t/x1',))
     _, msg = probe.wait_status(lambda m: loop_status(m, 'lp') is not None
                                and int(values(loop_status(m, 'lp'))['/t/x1/messages']) >= 5)
-    message = loop_status(msg, 'lp').message
-    assert 'no message yet on /t/x2' in message and '/t/x1' not in message
-    assert '(no publisher)' not in message     # the probe publishes /t/x2, it just sends nothing
+    status = loop_status(msg, 'lp')
+    assert _level(msg) == 'STALE'
+    assert 'waiting for a first message on /t/x2' in status.message
+    assert '/t/x1' not in status.message
+    # The probe publishes /t/x2, it just sends nothing.
+    assert '(no publisher)' not in status.message
+    kv = values(status)
+    assert kv['transmissions'] == '0' and kv['started'] == 'false'
+    assert kv['last_interval_s'] == 'n/a' and kv['violations'] == '0'
 
 
 def test_channel_without_publisher_is_named_so(running, tmp_path):
@@ -335,8 +344,9 @@ def test_channel_without_publisher_is_named_so(running, tmp_path):
     _, msg = probe.wait_status(lambda m: loop_status(m, 'lp') is not None
                                and int(values(loop_status(m, 'lp'))['/t/x1/messages']) >= 5)
     status = loop_status(msg, 'lp')
-    assert 'no message yet on /t/none (no publisher)' in status.message
+    assert 'waiting for a first message on /t/none (no publisher)' in status.message
     assert values(status)['/t/none/publishers'] == '0'
+    assert _level(msg) == 'STALE'
 
 
 def test_status_shows_the_length_of_an_ended_silence(running):
@@ -353,6 +363,7 @@ def test_status_shows_the_length_of_an_ended_silence(running):
     try:
         _, msg = probe.wait_status(
             lambda m: loop_status(m, 'lp') is not None
+            and values(loop_status(m, 'lp'))['last_interval_s'] != 'n/a'
             and float(values(loop_status(m, 'lp'))['last_interval_s']) > MATI, timeout=5)
     finally:
         stop.set()
@@ -377,7 +388,8 @@ def test_relative_topics_are_named_as_resolved_in_the_namespace(tmp_path):
         _stream(probe, 6, 0.03, topics=('/robot/x1', '/robot/mati_monitor/x2'))
         _, msg = probe.wait_status(
             lambda m: loop_status(m, 'lp') is not None
-            and int(values(loop_status(m, 'lp'))['transmissions']) >= 6)
+            # Measuring starts with the second message (both channels delivered).
+            and int(values(loop_status(m, 'lp'))['transmissions']) >= 5)
     finally:
         probe.close()
         out = stop_node(proc)

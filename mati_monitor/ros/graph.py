@@ -13,7 +13,8 @@ from mati_monitor.bag import OfferedQos, qos_profiles_yaml
 from mati_monitor.bag import has_header as _type_has_header
 from mati_monitor.errors import ConfigError
 
-__all__ = ['message_class', 'full_type_name', 'has_header', 'offered_qos_yaml']
+__all__ = ['message_class', 'full_type_name', 'has_header', 'offered_qos_yaml', 'check_type',
+           'pick_type', 'slowest_deadline_ns']
 
 
 def full_type_name(msg_type: str) -> str:
@@ -73,3 +74,61 @@ def _offered(qos) -> OfferedQos:
         liveliness=qos.liveliness.name.lower(),
         liveliness_lease_duration_ns=qos.liveliness_lease_duration.nanoseconds,
         avoid_ros_namespace_conventions=bool(qos.avoid_ros_namespace_conventions))
+
+
+def check_type(msg_type: str, use_header: bool):
+    """The message class of ``msg_type`` for a channel, checked.
+
+    Raises
+    ------
+    ConfigError
+        When the type cannot be imported, or ``use_header`` and it has no header stamp.
+    """
+    cls = message_class(msg_type)
+    if use_header and not has_header(msg_type):
+        raise ConfigError(f'type {full_type_name(msg_type)} without a header; use stamp: '
+                          'receive')
+    return cls
+
+
+def pick_type(types, use_header: bool) -> tuple[str | None, str | None]:
+    """Choose the type of a channel whose type comes from the graph.
+
+    Parameters
+    ----------
+    types : sequence of str
+        The types the graph lists for the topic (one per kind of publisher).
+    use_header : bool
+        Whether the channel stamps from the header.
+
+    Returns
+    -------
+    (str or None, str or None)
+        ``(type, None)`` when exactly one of ``types`` can be monitored (a stray publisher
+        of another type then only is not seen: it cannot match a subscription of this type
+        anyway); else ``(None, reason)``.
+    """
+    usable, reasons = [], []
+    for msg_type in types:
+        try:
+            check_type(msg_type, use_header)
+            usable.append(msg_type)
+        except ConfigError as exc:
+            reasons.append(' '.join(str(exc).split()))
+    if len(usable) == 1:
+        return usable[0], None
+    if usable:
+        return None, (f'carries several types {", ".join(usable)}: give the type in the loop '
+                      'config')
+    return None, '; '.join(reasons)
+
+
+#: Deadlines at or above this are "none offered" (rmw's infinite is 2**63 - 1 ns).
+_INFINITE_NS = 2**62
+
+
+def slowest_deadline_ns(profiles) -> int | None:
+    """The longest finite Deadline QoS (ns) among publishers' offered ``profiles``, or None."""
+    deadlines = [qos.deadline.nanoseconds for qos in profiles]
+    finite = [d for d in deadlines if 0 < d < _INFINITE_NS]
+    return max(finite) if finite else None

@@ -10,6 +10,7 @@ of :mod:`mati_monitor.ros.params`; the process around it (signals, exit codes) i
 """
 
 import os
+import re
 import sys
 import time
 from pathlib import Path
@@ -17,29 +18,48 @@ from pathlib import Path
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
+from rclpy.event_handler import SubscriptionEventCallbacks, UnsupportedEventTypeError
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import serialize_message
+from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
 from mati_monitor.bag import MalformedMessageError, header_stamp_ns
-from mati_monitor.diagnostics import status_notes, status_report
+from mati_monitor.diagnostics import (
+    INTERVAL_LAYOUT,
+    interval_values,
+    seconds_down,
+    seconds_up,
+    status_notes,
+    status_report,
+)
 from mati_monitor.errors import ConfigError
 from mati_monitor.loops import load_loops, monitor_for, resolve_topics
 from mati_monitor.monitor import (
+    DelayExceeded,
     GapClosed,
     LevelChange,
     OrderError,
-    TimeReset,
+    PersistenceError,
+    ShortInterval,
     Violation,
     WarnInterval,
 )
 from mati_monitor.plan import plan_loop
-from mati_monitor.ros.graph import full_type_name, has_header, message_class, offered_qos_yaml
+from mati_monitor.ros.args import one_line, param_source, resolve_path
+from mati_monitor.ros.eventlog import THROTTLED, event_line, violation_line
+from mati_monitor.ros.graph import (
+    check_type,
+    full_type_name,
+    offered_qos_yaml,
+    pick_type,
+    slowest_deadline_ns,
+)
 from mati_monitor.ros.params import PARAMETERS, check_all, check_changes, descriptor
 from mati_monitor.ros.shutdown import ignore_further_signals
-from mati_monitor.units import NS_PER_S, format_stamp
+from mati_monitor.units import NS_PER_S
 
-__all__ = ['MatiMonitorNode', 'one_line']
+__all__ = ['MatiMonitorNode']
 
 #: Subscriptions: best effort connects to reliable and best-effort publishers alike.
 SUBSCRIPTION_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
@@ -71,21 +91,33 @@ class _Loop:
         self.clock_is_ros = clock_is_ros
         self.timer = None
         self.recorder = None
+        self.interval_pub = None
         self.recording_error_logged = False
         self.malformed = 0
+        count = len(plan.config.channels)
         self.pending: dict[int, str] = {}     # channel index -> topic still to subscribe
         self.failed: dict[int, str] = {}      # channel index -> why it is not subscribed
+        self.tried: dict[int, tuple] = {}     # channel index -> graph types last tried
         self.subscriptions: dict[int, object] = {}  # channel index -> rclpy Subscription
+        # A channel is fed only once its subscription has matched a publisher (issue 13).
+        self.matched = [False] * count
+        self.lost: dict[int, int] = {}        # channel index -> messages lost (middleware)
+        self.lost_supported = True
+        self.publisher_counts: dict[int, int] = {}
+        self.slow_deadlines: dict[int, int] = {}  # channel index -> offered deadline > MATI
         self.deferred = False
         self.last_log_ns = -_LOG_THROTTLE_NS
+        self.logged_at: dict[str, int] = {}   # event kind -> last log (steady ns)
         self.suppressed = 0
 
 
 class MatiMonitorNode(Node):
     """Monitor live transmission intervals of networked loops against their certified MATI."""
 
-    def __init__(self, **kwargs) -> None:
+    def __init__(self, argv=None, **kwargs) -> None:
         super().__init__('mati_monitor', **kwargs)
+        # The process arguments: a relative path set in a params file is relative to it.
+        self._argv = sys.argv if argv is None else list(argv)
         self._loops: list[_Loop] = []
         self._closed = False
         try:
@@ -108,9 +140,10 @@ class MatiMonitorNode(Node):
         self._params = self._validate_parameters()
         self._warn_undeclared_overrides()
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
-        config = self._params['config']
+        self._sim_time = bool(self.get_parameter('use_sim_time').value)
+        config = resolve_path(self._params['config'], param_source(self._argv, 'config'))
         # Fully qualified, as recorded in the evidence files.
-        self._status_topic = self.resolve_topic_name(self._params['status_topic'])
+        self._status_topic = self._resolve('status_topic', self._params['status_topic'])
         self._status_pub = self.create_publisher(DiagnosticArray, self._status_topic,
                                                  STATUS_QOS)
         self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', STATUS_QOS)
@@ -125,24 +158,33 @@ class MatiMonitorNode(Node):
                 raise ConfigError(f'loop {loop_cfg.name}: all channels of a loop must use the '
                                   'same stamp source (header or receive)')
             plan = plan_loop(loop_cfg, use_cache=use_cache, log=self.get_logger().info)
-            monitor = monitor_for(loop_cfg, plan.mati_ns, plan.protocol, error_hold_ns)
-            self._loops.append(_Loop(plan, monitor, clock_is_ros=stamps == {'header'}))
+            monitor = monitor_for(plan, error_hold_ns=error_hold_ns)
+            loop = _Loop(plan, monitor, clock_is_ros=stamps == {'header'})
+            loop.interval_pub = self.create_publisher(
+                Float64MultiArray, self._interval_topic(loop_cfg.name), STATUS_QOS)
+            self._loops.append(loop)
         self._setup_recorders()
         for loop in self._loops:
             for index, chan in enumerate(loop.plan.config.channels):
                 if chan.msg_type is None:
                     loop.pending[index] = chan.topic
                 else:
-                    self._subscribe(loop, index, chan.msg_type)
+                    try:
+                        cls = check_type(chan.msg_type, chan.stamp == 'header')
+                    except ConfigError as exc:
+                        raise ConfigError(f'loop {loop.plan.config.name}: channel '
+                                          f'{chan.topic}: {exc}') from None
+                    self._subscribe(loop, index, chan.msg_type, cls)
             # Header stamps follow ROS time (sim time with use_sim_time); receive stamps are
             # wall clock, so their watchdog must not follow /clock.
             loop.timer = self.create_timer(loop.plan.mati_ns / NS_PER_S,
                                            lambda lp=loop: self._on_watchdog(lp),
                                            clock=None if loop.clock_is_ros else self._steady)
-        if any(loop.pending for loop in self._loops):
-            self._discover()
-            self._discovery_timer = self.create_timer(_DISCOVERY_PERIOD_S, self._discover,
-                                                      clock=self._steady)
+        # The graph is watched all along: types still to find, a wrong type that a correct
+        # publisher may replace, the Deadline QoS new publishers offer.
+        self._discover()
+        self._discovery_timer = self.create_timer(_DISCOVERY_PERIOD_S, self._discover,
+                                                  clock=self._steady)
         self._last_immediate_ns = -_BURST_NS
         self._burst_timer = self.create_timer(_BURST_NS / NS_PER_S, self._on_burst_timer,
                                               clock=self._steady)
@@ -155,6 +197,21 @@ class MatiMonitorNode(Node):
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.add_post_set_parameters_callback(self._on_parameters_set)
         self._publish_status()
+
+    def _resolve(self, name: str, topic: str) -> str:
+        try:
+            return self.resolve_topic_name(topic)
+        except Exception as exc:  # RCLError / NameValidationException: a bad name
+            raise ConfigError(f'parameter {name}: {topic!r} is not a valid topic name: '
+                              f'{one_line(exc).removeprefix("failed to resolve name: ")}'
+                              ) from None
+
+    def _interval_topic(self, loop_name: str) -> str:
+        # /mati_status/<loop>/interval; a loop name that is no topic token is mapped to one.
+        token = re.sub(r'[^A-Za-z0-9_]', '_', loop_name)
+        if not token[:1].isalpha():
+            token = 'loop_' + token
+        return self._resolve('status_topic', f'{self._status_topic}/{token}/interval')
 
     # ------------------------------------------------------------------ set-up
 
@@ -201,6 +258,9 @@ class MatiMonitorNode(Node):
             return
         from mati_monitor.bag.recorder import EventRecorder
         log_dir = Path(os.path.expanduser(self._params['log_dir']))
+        source = param_source(self._argv, 'log_dir')
+        if source is not None and not log_dir.is_absolute():
+            log_dir = source.parent / log_dir  # relative to the params file that set it
         for loop in self._loops:
             loop.recorder = EventRecorder(
                 loop.plan.config.name, log_dir, mode=mode,
@@ -235,47 +295,102 @@ class MatiMonitorNode(Node):
             self.get_logger().error(f'loop {loop.plan.config.name}: recording disabled: '
                                     f'{recorder.error}')
 
-    def _subscribe(self, loop: _Loop, index: int, msg_type: str) -> None:
+    def _subscribe(self, loop: _Loop, index: int, msg_type: str, cls) -> None:
         chan = loop.plan.config.channels[index]
-        cls = message_class(msg_type)
-        use_header = chan.stamp == 'header'
-        if use_header and not has_header(msg_type):
-            raise ConfigError(f'loop {loop.plan.config.name}: channel {chan.topic}: type '
-                              f'{msg_type} without a header; use stamp: receive')
         full_type = full_type_name(msg_type)
-        callback = self._make_callback(loop, index, chan.topic, full_type, use_header)
-        loop.subscriptions[index] = self.create_subscription(
-            cls, chan.topic, callback, SUBSCRIPTION_QOS, raw=True)
+        callback = self._make_callback(loop, index, chan.topic, full_type,
+                                       chan.stamp == 'header')
+        events = {'matched': lambda info, lp=loop, i=index: self._on_matched(lp, i, info)}
+        if loop.lost_supported:
+            events['message_lost'] = lambda info, lp=loop, i=index: self._on_lost(lp, i, info)
+        try:
+            sub = self.create_subscription(
+                cls, chan.topic, callback, SUBSCRIPTION_QOS, raw=True,
+                event_callbacks=SubscriptionEventCallbacks(**events))
+        except UnsupportedEventTypeError:
+            # Which events an RMW reports differs: without the message-lost event the status
+            # says once that losses are not reported; without the matched event the
+            # publisher count is polled (in _discover).
+            if loop.lost_supported:
+                loop.lost_supported = False
+                self.get_logger().warning(
+                    f'loop {loop.plan.config.name}: this RMW does not report lost messages: '
+                    'messages the middleware drops make intervals look longer, unseen')
+            try:
+                sub = self.create_subscription(
+                    cls, chan.topic, callback, SUBSCRIPTION_QOS, raw=True,
+                    event_callbacks=SubscriptionEventCallbacks(**{
+                        key: value for key, value in events.items() if key == 'matched'}))
+            except UnsupportedEventTypeError:
+                sub = self.create_subscription(cls, chan.topic, callback, SUBSCRIPTION_QOS,
+                                               raw=True)
+        loop.subscriptions[index] = sub
+        if loop.lost_supported:
+            loop.lost[index] = 0
         self.get_logger().info(f'loop {loop.plan.config.name}: subscribed to {chan.topic} '
                                f'({full_type}, node {chan.node}, stamp {chan.stamp})')
 
+    def _on_matched(self, loop: _Loop, index: int, info) -> None:
+        if info.current_count > 0:
+            loop.matched[index] = True
+        self._check_deadline_qos(loop, index)
+
+    def _on_lost(self, loop: _Loop, index: int, info) -> None:
+        loop.lost[index] = int(info.total_count)
+
+    def _check_deadline_qos(self, loop: _Loop, index: int) -> None:
+        """Note a publisher whose offered Deadline is longer than the MATI (issue 10 §4)."""
+        topic = loop.plan.config.channels[index].topic
+        slowest = slowest_deadline_ns(
+            info.qos_profile for info in self.get_publishers_info_by_topic(topic))
+        if slowest is None or slowest <= loop.plan.mati_ns:
+            loop.slow_deadlines.pop(index, None)
+            return
+        if loop.slow_deadlines.get(index) != slowest:
+            self.get_logger().warning(
+                f'loop {loop.plan.config.name}: a publisher of {topic} offers deadline '
+                f'{seconds_up(slowest)} s > MATI {seconds_down(loop.plan.mati_ns)} s: it '
+                'promises less than the certificate assumes')
+        loop.slow_deadlines[index] = slowest
+
     def _discover(self) -> None:
-        known = dict(self.get_topic_names_and_types())
+        """Find the types still unknown, re-check failed ones, follow publishers' QoS."""
+        unresolved = any(loop.pending or loop.failed for loop in self._loops)
+        known = dict(self.get_topic_names_and_types()) if unresolved else {}
         for loop in self._loops:
-            for index, name in list(loop.pending.items()):
-                types = known.get(name)
-                if not types:
+            channels = loop.plan.config.channels
+            for index in [*loop.pending, *loop.failed]:
+                chan = channels[index]
+                types = tuple(sorted(known.get(chan.topic, ())))
+                # Tried again whenever the graph's types change: a correct publisher that
+                # appears after a wrong one gets the channel monitored.
+                if not types or loop.tried.get(index) == types:
                     continue
-                if len(types) > 1:
-                    self.get_logger().error(f'{name} carries several types {types}: give the '
-                                            'type in the loop config', once=True)
-                    continue
-                del loop.pending[index]
-                try:
-                    self._subscribe(loop, index, types[0])
-                except ConfigError as exc:
-                    # The type came from the graph, not from the config: a stray publisher
-                    # of a wrong type must not stop the monitoring of the other channels.
-                    # The channel stays unsubscribed; /mati_status tells why.
-                    reason = one_line(exc)
-                    prefix = f'loop {loop.plan.config.name}: channel {name}: '
-                    reason = reason.removeprefix(prefix)
+                loop.tried[index] = types
+                msg_type, reason = pick_type(types, chan.stamp == 'header')
+                if msg_type is None:
+                    loop.pending.pop(index, None)
                     loop.failed[index] = reason
-                    self.get_logger().error(f'loop {loop.plan.config.name}: channel {name} '
-                                            f'not monitored: {reason}')
-        if not any(loop.pending for loop in self._loops) and \
-                getattr(self, '_discovery_timer', None) is not None:
-            self._discovery_timer.cancel()
+                    self.get_logger().error(f'loop {loop.plan.config.name}: channel '
+                                            f'{chan.topic} not monitored: {reason}')
+                    continue
+                loop.pending.pop(index, None)
+                was_failed = loop.failed.pop(index, None) is not None
+                self._subscribe(loop, index, msg_type,
+                                check_type(msg_type, chan.stamp == 'header'))
+                if was_failed or len(types) > 1:
+                    self.get_logger().info(
+                        f'loop {loop.plan.config.name}: channel {chan.topic} monitored as '
+                        f'{full_type_name(msg_type)} (graph types: {", ".join(types)})')
+            for index, sub in loop.subscriptions.items():
+                # The matched event covers new publishers; polled too, for an RMW without it
+                # and for the Deadline QoS of a publisher that replaced another.
+                count = sub.get_publisher_count()
+                if count and not loop.matched[index]:
+                    loop.matched[index] = True
+                if loop.publisher_counts.get(index) != count:
+                    loop.publisher_counts[index] = count
+                    self._check_deadline_qos(loop, index)
 
     # ------------------------------------------------------------------ hot path
 
@@ -283,8 +398,20 @@ class MatiMonitorNode(Node):
                        use_header: bool):
         observe = loop.monitor.observe
         recorder_add = loop.recorder.add if loop.recorder is not None else None
+        matched = loop.matched
+        subscriptions = loop.subscriptions
+        # The receive time on the stamp clock (CONTRACT "Clocks"): rmw's received_timestamp
+        # is system time, which is ROS time unless use_sim_time; then it is the ROS clock's
+        # now at reception (header loops only: receive stamps stay on the system clock).
+        sim_clock = self.get_clock() if use_header and self._sim_time else None
 
         def callback(data: bytes, info) -> None:
+            if not matched[index]:
+                # Fed only once the subscription has matched a publisher (one rcl call per
+                # message until then; the matched event usually comes first).
+                if not subscriptions[index].get_publisher_count():
+                    return
+                matched[index] = True
             recv = info['received_timestamp']
             if use_header:
                 try:
@@ -292,11 +419,12 @@ class MatiMonitorNode(Node):
                 except MalformedMessageError:
                     loop.malformed += 1
                     return
+                at = recv if sim_clock is None else sim_clock.now().nanoseconds
             else:
-                stamp = recv
+                stamp = at = recv
             if recorder_add is not None:
                 recorder_add(topic, msg_type, data, recv, info['source_timestamp'])
-            events = observe(stamp, index, recv)
+            events = observe(stamp, index, at)
             if events:
                 self._handle(loop, events)
 
@@ -320,7 +448,8 @@ class MatiMonitorNode(Node):
             loop.timer.reset()
             return
         loop.deferred = False
-        events = loop.monitor.check_deadline(now, time.time_ns())
+        # now is on the stamp clock, which is also the receive clock of observe().
+        events = loop.monitor.check_deadline(now, now)
         if events:
             self._handle(loop, events)
         wake = loop.monitor.next_wakeup_ns()
@@ -336,29 +465,29 @@ class MatiMonitorNode(Node):
         # pre-window take milliseconds and must not delay the ERROR on /mati_status.
         if any(isinstance(event, LevelChange) for event in events):
             self._publish_now()
-        elif any(isinstance(event, (Violation, GapClosed, WarnInterval)) for event in events):
+        elif any(isinstance(event, (Violation, GapClosed, WarnInterval, OrderError,
+                                    PersistenceError, DelayExceeded, ShortInterval))
+                 for event in events):
             self._publish_soon()
         name = loop.plan.config.name
-        now = self._now_ns(loop)
         for event in events:
             if isinstance(event, Violation):
-                self._log_violation(loop, event, now)
+                self._log_violation(loop, event)
                 if loop.recorder is not None:
                     loop.recorder.trigger(event.as_dict(), now_ns=time.time_ns())
                     self._check_recorder(loop)
-            elif isinstance(event, GapClosed):
-                self.get_logger().info(
-                    f'loop {name}: silence ended after {event.interval_ns / NS_PER_S:.4g} s '
-                    f'(MATI {event.mati_ns / NS_PER_S:.4g} s) on {event.channel}')
-            elif isinstance(event, TimeReset):
-                self.get_logger().warning(
-                    f'loop {name}: time jumped back by {event.jump_ns / NS_PER_S:.4g} s on '
-                    f'{event.channel}: statistics continue, the sequence restarts')
-            elif isinstance(event, OrderError):
-                self.get_logger().warning(
-                    f'loop {name}: round-robin order broken: node {event.node} sent on '
-                    f'{event.channel}, node {event.expected_node} was due',
-                    throttle_duration_sec=1.0)
+                continue
+            line = event_line(name, event)
+            if line is None:
+                continue
+            level, kind, text = line
+            if kind in THROTTLED:
+                # Throttled per kind on the steady clock: ROS time may jump back.
+                at = time.monotonic_ns()
+                if at - loop.logged_at.get(kind, -_LOG_THROTTLE_NS) < _LOG_THROTTLE_NS:
+                    continue
+                loop.logged_at[kind] = at
+            getattr(self.get_logger(), level)(text)
 
     def _publish_now(self) -> None:
         self._last_immediate_ns = time.monotonic_ns()
@@ -377,21 +506,14 @@ class MatiMonitorNode(Node):
         self._burst_timer.cancel()
         self._publish_now()
 
-    def _log_violation(self, loop: _Loop, event: Violation, now: int) -> None:
+    def _log_violation(self, loop: _Loop, event: Violation) -> None:
         # Throttled on the steady clock: ROS time may jump back (a bag played in a loop).
         now = time.monotonic_ns()
         if now - loop.last_log_ns < _LOG_THROTTLE_NS:
             loop.suppressed += 1
             return
-        more = f' ({loop.suppressed} more since the last report)' if loop.suppressed else ''
+        self.get_logger().warning(violation_line(loop.plan.config.name, event, loop.suppressed))
         loop.last_log_ns, loop.suppressed = now, 0
-        what = 'silence' if event.kind == 'silence' else 'interval'
-        between = (f'after {event.prev_channel}' if event.channel is None
-                   else f'between {event.prev_channel} and {event.channel}')
-        self.get_logger().warning(
-            f'MATI violated on loop {loop.plan.config.name}: {what} '
-            f'{event.interval_ns / NS_PER_S:.4g} s > MATI {event.mati_ns / NS_PER_S:.4g} s '
-            f'{between} (last transmission {format_stamp(event.prev_stamp_ns)}){more}')
 
     # ------------------------------------------------------------------ status
 
@@ -414,15 +536,19 @@ class MatiMonitorNode(Node):
             # Matched on this side: a publisher may see the monitor before the monitor sees it.
             publishers = {index: sub.get_publisher_count()
                           for index, sub in loop.subscriptions.items()}
+            lost = loop.lost if loop.lost_supported else None
             notes = status_notes(
-                status, pending=loop.pending, failed=loop.failed, publishers=publishers,
-                malformed=loop.malformed,
+                status, pending=loop.pending, failed=loop.failed, malformed=loop.malformed,
+                lost=lost, lost_supported=loop.lost_supported,
+                slow_deadlines=loop.slow_deadlines,
                 recording_error=loop.recorder.error if loop.recorder is not None else None)
-            report = status_report(status, loop.plan, '; '.join(notes) or None, publishers)
+            report = status_report(status, loop.plan, '; '.join(notes) or None, publishers,
+                                   lost)
             msg = DiagnosticStatus(level=_LEVEL_BYTES[report.level], name=report.name,
                                    message=report.message, hardware_id=report.hardware_id,
                                    values=[KeyValue(key=k, value=v) for k, v in report.values])
             array.status.append(msg)
+            loop.interval_pub.publish(_interval_message(status, loop.plan))
             if loop.recorder is not None:
                 own = DiagnosticArray()
                 own.header.stamp = stamp
@@ -452,6 +578,12 @@ class MatiMonitorNode(Node):
                 self._check_recorder(loop)
 
 
-def one_line(exc: Exception) -> str:
-    """The message of ``exc`` on one line (as the node logs and prints errors)."""
-    return ' '.join(str(exc).split())
+def _interval_message(status, plan) -> Float64MultiArray:
+    """The numeric companion of a loop's status (layout: diagnostics.INTERVAL_LAYOUT)."""
+    msg = Float64MultiArray()
+    # One dimension whose label lists the entries, so a plotting tool shows what data[i] is.
+    msg.layout.dim = [MultiArrayDimension(label=','.join(INTERVAL_LAYOUT),
+                                          size=len(INTERVAL_LAYOUT),
+                                          stride=len(INTERVAL_LAYOUT))]
+    msg.data = [float(value) for value in interval_values(status, plan)]
+    return msg

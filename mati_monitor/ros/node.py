@@ -14,6 +14,7 @@ takes a second or more, and a Ctrl-C then must end the start-up as cleanly as la
 import sys
 
 from mati_monitor.errors import EXIT_OK, EXIT_USAGE, MatiError
+from mati_monitor.ros.args import check_arguments, one_line
 from mati_monitor.ros.shutdown import ignore_further_signals, install_handlers, set_starting
 
 __all__ = ['main']
@@ -31,27 +32,39 @@ def main(args=None) -> int:
     certification), to cut it short; a running callback always ends normally, and then the
     spin ends.
     """
+    argv = sys.argv if args is None else list(args)
+    try:
+        # What rcl would refuse with a traceback (an empty -p value, a missing params file).
+        check_arguments(argv)
+    except MatiError as exc:
+        return _usage_error(exc)
     set_starting(True)
     try:
         install_handlers()
         import rclpy
         from rclpy.exceptions import NameValidationException, ParameterException
         from rclpy.executors import ExternalShutdownException
+        from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 
-        from mati_monitor.ros.monitor_node import MatiMonitorNode, one_line
+        from mati_monitor.ros.monitor_node import MatiMonitorNode
     except KeyboardInterrupt:
         ignore_further_signals()
         return EXIT_OK
     finally:
         # As before rclpy.init: the start-up below sets it again around the node's set-up.
         set_starting(False)
-    rclpy.init(args=args)
+    try:
+        rclpy.init(args=args)
+    except (_rclpy.RCLError, _rclpy.UnknownROSArgsError, ValueError) as exc:
+        # A bad name or rule in --ros-args, a broken params file: one line, exit 2.
+        ignore_further_signals()
+        return _usage_error(exc)
     node = None
     code = EXIT_OK
     try:
         set_starting(True)
         try:
-            node = MatiMonitorNode()
+            node = MatiMonitorNode(argv=argv)
         finally:
             set_starting(False)
         rclpy.spin(node)
@@ -60,9 +73,9 @@ def main(args=None) -> int:
     except Exception as exc:
         if not rclpy.ok():
             ignore_further_signals()  # interrupted by SIGINT/SIGTERM: see above
-        elif isinstance(exc, (MatiError, ParameterException, NameValidationException)):
-            print(f'mati_monitor: error: {one_line(exc)}', file=sys.stderr)
-            code = EXIT_USAGE
+        elif isinstance(exc, (MatiError, ParameterException, NameValidationException,
+                              _rclpy.RCLError)):
+            code = _usage_error(exc)
         else:
             raise
     finally:
@@ -72,6 +85,11 @@ def main(args=None) -> int:
         rclpy.try_shutdown()
         ignore_further_signals()  # try_shutdown restored the handlers of before init
     return code
+
+
+def _usage_error(exc: BaseException) -> int:
+    print(f'mati_monitor: error: {one_line(exc)}', file=sys.stderr, flush=True)
+    return EXIT_USAGE
 
 
 def _close_node(node, rclpy) -> None:

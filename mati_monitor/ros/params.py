@@ -13,6 +13,7 @@ its sizes, ``split_bytes`` included) is read-only: changing it needs a restart. 
 """
 
 import math
+import os
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 
@@ -21,7 +22,7 @@ from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from mati_monitor.errors import ConfigError
 
 __all__ = ['ParamSpec', 'PARAMETERS', 'RUNTIME', 'RECORD_MODES', 'descriptor', 'check_all',
-           'check_changes']
+           'check_changes', 'default_log_dir']
 
 #: The values of ``record``.
 RECORD_MODES = ('events', 'all', 'off')
@@ -81,6 +82,12 @@ def _flag(name: str, value) -> bool:
     return bool(value)
 
 
+def default_log_dir() -> str:
+    """``$ROS_HOME/mati_monitor``, else ``~/.ros/mati_monitor`` (where ROS keeps its logs)."""
+    ros_home = os.environ.get('ROS_HOME', '').strip()
+    return os.path.join(ros_home or '~/.ros', 'mati_monitor')
+
+
 @dataclass(frozen=True)
 class ParamSpec:
     """One row of the parameter table.
@@ -123,8 +130,8 @@ PARAMETERS: tuple[ParamSpec, ...] = (
               dynamic_typing=True),
     ParamSpec('error_hold_s', 1.0, 'Seconds ERROR (and WARN) stay latched after the event.',
               _non_negative, dynamic_typing=True),
-    ParamSpec('log_dir', '~/.ros/mati_monitor', 'Directory of the MCAP evidence files.',
-              _string),
+    ParamSpec('log_dir', default_log_dir(), 'Directory of the MCAP evidence files (default '
+              '$ROS_HOME/mati_monitor, else ~/.ros/mati_monitor).', _string),
     ParamSpec('pre_trigger_s', 2.0, 'Seconds of messages kept before a violation.',
               _non_negative, dynamic_typing=True),
     ParamSpec('post_trigger_s', 2.0, 'Seconds of messages recorded after a violation.',
