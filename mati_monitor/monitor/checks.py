@@ -135,16 +135,18 @@ class Checks:
         if self._rr is not None:
             events = self._rr_check(stamp, nodes, chans, events)
         since, n, run = self._since, self._pn, self._max_run
-        for slot, count in enumerate(since):
+        slot = 0
+        for count in since:
             if nodes >> slot & 1:
                 since[slot] = 0
-                continue
-            count += 1
-            since[slot] = count
-            if count > run:
-                run = count
-            if n is not None and persistence_broken(count, n):
-                events = append_event(events, self._persistence_event(
-                    stamp, slot, self._channels[chans[0]].name))
+            else:
+                count += 1
+                since[slot] = count
+                if count > run:
+                    run = count
+                if n is not None and persistence_broken(count, n):
+                    events = append_event(events, self._persistence_event(
+                        stamp, slot, self._channels[chans[0]].name))
+            slot += 1
         self._max_run = run
         return events

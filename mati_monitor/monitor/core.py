@@ -94,6 +94,8 @@ import heapq
 from collections import deque
 from collections.abc import Sequence
 
+import numpy as np
+
 from mati_monitor.monitor.batch import NO_EVENTS, BatchPath
 from mati_monitor.monitor.checks import Checks, append_event
 from mati_monitor.monitor.events import LEVELS, Event, Level, LevelChange, TimeReset, Violation
@@ -108,6 +110,9 @@ from mati_monitor.monitor.settings import (
 )
 
 __all__ = ['LoopMonitor']
+
+#: Delays of the per-message path wait in a list of at most this many for their sketch.
+_DELAY_BUFFER = 1024
 
 
 class LoopMonitor(Checks, Report, BatchPath):
@@ -160,7 +165,7 @@ class LoopMonitor(Checks, Report, BatchPath):
         '_intervals', '_last_interval', '_transmissions', '_violations', '_warnings',
         '_warn_intervals', '_persistence_errors', '_delay_warnings', '_short_intervals',
         '_duplicates', '_late', '_zero_stamps', '_future', '_stale', '_resets',
-        '_order_errors', '_delays', '_last_delay', '_max_delay',
+        '_order_errors', '_delays', '_delay_buffer', '_last_delay', '_max_delay',
     )
 
     def __init__(self, name: str, channels: Sequence[ChannelLike],
@@ -191,6 +196,7 @@ class LoopMonitor(Checks, Report, BatchPath):
         self._unseen = len(self._channels)
         self._intervals = QuantileSketch()
         self._delays = QuantileSketch()
+        self._delay_buffer = []
         self._last_delay = self._max_delay = None
         self._level = Level.STALE
         self._transmissions = self._violations = self._warnings = 0
@@ -315,7 +321,11 @@ class LoopMonitor(Checks, Report, BatchPath):
             self._max_delay = delay
         if chan.max_delay is None or delay > chan.max_delay:
             chan.max_delay = delay
-        self._delays.add(delay if delay > 0 else 0)
+        # Added to the sketch in bulk (a histogram does not depend on the order).
+        buffer = self._delay_buffer
+        buffer.append(delay if delay > 0 else 0)
+        if len(buffer) >= _DELAY_BUFFER:
+            self._drain_delays()
         if self._delay_limits:
             events = self._delay_events(stamp_ns, delay, chan.name, events)
         # The channel's own intervals, in its arrival order.
@@ -355,6 +365,13 @@ class LoopMonitor(Checks, Report, BatchPath):
         if self._newest_base > self._clock:
             self._clock = self._newest_base
         return self._level_events(events)
+
+    def _drain_delays(self) -> QuantileSketch:
+        """Add the buffered delays to their sketch; return it."""
+        if self._delay_buffer:
+            self._delays.update(np.array(self._delay_buffer, dtype=np.int64))
+            self._delay_buffer.clear()
+        return self._delays
 
     def _level_events(self, events: list | None) -> tuple[Event, ...]:
         """Append a LevelChange if the level at the monitor's clock moved; return the tuple."""
@@ -409,8 +426,10 @@ class LoopMonitor(Checks, Report, BatchPath):
                                      self._channels[prev_index].name, closes_gap)
         if event is not None:
             events = append_event(events, event)
-        short = self._short_event(stamp_ns, last, interval, chan.name)
-        return events if short is None else append_event(events, short)
+        if self._h_min is not None and interval < self._h_min:
+            events = append_event(events, self._short_event(stamp_ns, last, interval,
+                                                            chan.name))
+        return events
 
     # ------------------------------------------------------------------ reorder buffer
 

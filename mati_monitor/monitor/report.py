@@ -74,7 +74,8 @@ class Report:
             delay_warnings=self._delay_warnings, short_intervals=self._short_intervals,
             observed_n=self.observed_n(), last_delay_ns=self._last_delay,
             max_delay_ns=self._max_delay,
-            p99_delay_ns=None if self._last_delay is None else self._delays.quantile(0.99))
+            p99_delay_ns=None if self._last_delay is None
+            else self._drain_delays().quantile(0.99))
 
     def _warn_counts(self) -> dict[str, int]:
         """The WARN events by cause (their sum is ``warnings``)."""
@@ -122,4 +123,4 @@ class Report:
             since=None if self._since is None else tuple(self._since),
             max_run=self._max_run, sent_nodes=self._sent_nodes,
             last_delay_ns=self._last_delay, max_delay_ns=self._max_delay,
-            delays=self._delays.snapshot())
+            delays=self._drain_delays().snapshot())
