@@ -48,7 +48,14 @@ import numpy as np
 from mati_monitor.bag import VIOLATION_METADATA, open_bag
 from mati_monitor.errors import BagError, ConfigError, MatiError
 from mati_monitor.loops import STAMP_SOURCES, LoopConfig, monitor_for
-from mati_monitor.monitor import LoopStatus, Violation
+from mati_monitor.monitor import (
+    DelayExceeded,
+    LoopStatus,
+    OrderError,
+    PersistenceError,
+    ShortInterval,
+    Violation,
+)
 from mati_monitor.plan import LoopPlan, mati_for_observed_n, plan_loop
 from mati_monitor.replay_report import (
     TABLE_VIOLATIONS,
@@ -152,6 +159,9 @@ class LoopReplay:
     timeline_nodes : numpy.ndarray
         The network node of each timeline stamp (its first channel's node), for the plot;
         empty when ``timeline_exact`` is False.
+    assumption_events : tuple of (str, int)
+        ``(cause, stamp_ns)`` of each RR order (``'order'``), persistence, delay and h_min
+        (``'short'``) error, in order (for the plot).
     """
 
     plan: LoopPlan
@@ -169,6 +179,8 @@ class LoopReplay:
     end_ns: int | None = None
     timeline_nodes: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.intp),
                                        compare=False, repr=False)
+    assumption_events: tuple[tuple[str, int], ...] = field(default=(), compare=False,
+                                                           repr=False)
 
     @property
     def name(self) -> str:
@@ -494,6 +506,10 @@ def _check_loop(loop: LoopConfig, plan: LoopPlan, source: str, reads: list,
                         event.channel or '', event.prev_channel, event.kind)
         for event in events if isinstance(event, Violation))
     status = monitor.status(now)
+    causes = {OrderError: 'order', PersistenceError: 'persistence', DelayExceeded: 'delay',
+              ShortInterval: 'short'}
+    marks = tuple((causes[type(event)], event.stamp_ns) for event in events
+                  if type(event) in causes)
     if exact:
         timeline = stamps[used]
         node_of = np.array([chan.node for chan in loop.channels], dtype=np.intp)
@@ -506,7 +522,8 @@ def _check_loop(loop: LoopConfig, plan: LoopPlan, source: str, reads: list,
     return LoopReplay(plan=plan, stamp=source, messages=int(stamps.size), malformed=malformed,
                       status=status, violations=violations, recorded_violations=len(recorded),
                       timeline_ns=timeline, timeline_exact=exact, live=live,
-                      end_of_bag=end_of_bag, end_ns=end_ns, timeline_nodes=timeline_nodes)
+                      end_of_bag=end_of_bag, end_ns=end_ns, timeline_nodes=timeline_nodes,
+                      assumption_events=marks)
 
 
 def check_coverage(results: Sequence[LoopReplay]) -> list[str]:

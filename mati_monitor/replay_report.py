@@ -18,6 +18,7 @@ code  meaning
 ====  ===========================================================================================
 """
 
+import math
 import os
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -215,6 +216,11 @@ def verdict(results: Sequence) -> Verdict:
                    exit_code=EXIT_VIOLATIONS if bad else EXIT_OK)
 
 
+def _mati_down(mati_s: float) -> str:
+    """A MATI in seconds to the microsecond, rounded down (never above the certified one)."""
+    return f'{math.floor(mati_s * 1e6) / 1e6:.6f}'
+
+
 def _delay_line(result) -> str:
     status = result.status
     if not result.delays_measured:
@@ -230,7 +236,7 @@ def _protocol_line(result) -> str:
     observed = 'n/a' if status.observed_n is None else str(status.observed_n)
     text = f'  schedule: observed_N {observed}'
     if result.mati_observed_s is not None:
-        text += f' (certified MATI for it {result.mati_observed_s:.6g} s)'
+        text += f' (certified MATI for it {_mati_down(result.mati_observed_s)} s)'
     if plan.persistent_n is not None:
         text += f'; the certificate assumes persistence {plan.persistent_n}'
     if not plan.protocol_checked:
@@ -256,10 +262,10 @@ def format_report(results: Sequence, bag_paths: Sequence[str | os.PathLike],
     lines = [f'replay of {names}']
     for result in results:
         status = result.status
-        mati = result.plan.mati_s
         topics = ', '.join(chan.topic for chan in result.plan.config.channels)
         lines.append('')
-        lines.append(f'loop {result.name}: MATI {mati:.6g} s ({_provenance(result.plan)})')
+        lines.append(f'loop {result.name}: MATI {format_interval_exact(result.mati_ns)} s '
+                     f'({_provenance(result.plan)})')
         lines.append(f'  topics {topics}; stamp {result.stamp}; end of bag: '
                      f'{result.end_of_bag}')
         extras = [f'{value} {label}' for value, label in (

@@ -625,9 +625,10 @@ def test_node_and_replay_agree_on_the_same_stream(tmp_path, capsys):
     *inside, final_silence = loop['violations']
     assert final_silence['kind'] == 'silence' and final_silence['prev_stamp_ns'] == stamps[-1]
     assert final_silence['interval_ns'] > mati_ns
-    # Same intervals in the same sketch: the statistics agree exactly, p99 included.
+    # Same intervals in the same sketch: the statistics agree exactly, p99 included (the
+    # status prints durations rounded up to the microsecond).
     assert loop['max_interval_s'] == float(node['max_interval_s']) == 1.0
-    assert loop['p99_interval_s'] == float(node['p99_interval_s'])
+    assert 0 <= float(node['p99_interval_s']) - loop['p99_interval_s'] < 1e-6
     assert [item['interval_ns'] for item in inside] == planned_violations
     assert [item['stamp_ns'] for item in inside] == \
         [int(stamps[number + 1]) for number, step in enumerate(steps) if step > mati_ns]

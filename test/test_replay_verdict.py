@@ -6,6 +6,7 @@ is known exactly.
 """
 
 import json
+import math
 import shutil
 import subprocess
 import sys
@@ -228,7 +229,8 @@ def test_a_node_that_skips_its_turn(persistent_config, tmp_path, capsys, monkeyp
     assert doc['verdict']['assumptions'] == {'persistence_errors': 1}
     code, out, _ = _replay(capsys, bag, '--config', persistent_config)
     assert code == 1
-    assert f'schedule: observed_N 4 (certified MATI for it {loop["mati_observed_s"]:.6g} s); ' \
+    shown = math.floor(loop['mati_observed_s'] * 1e6) / 1e6  # printed rounded down
+    assert f'schedule: observed_N 4 (certified MATI for it {shown:.6f} s); ' \
            'the certificate assumes persistence 2' in out
     assert '1 persistence error(s)' in out
     assert out.splitlines()[-1] == ('verdict: NOT OK: no violation of the MATI found in 1 '

@@ -8,8 +8,8 @@ of ros2cli; the first paragraph of the module's docstring is the verb's descript
 ======  ===============================================================
 code    meaning
 ======  ===============================================================
-0       success (``replay``: no violation)
-1       ``replay`` found violations of the MATI
+0       success (``replay``: OK, see :mod:`mati_monitor.replay_report`)
+1       ``replay``: NOT OK (a violation, a broken assumption, an unconfirmed live record)
 2       bad input: missing/malformed file or option, infeasible certificate
 130     interrupted (SIGINT)
 ======  ===============================================================

@@ -132,6 +132,12 @@ def _read_schedule(path: Path) -> dict[str, np.ndarray]:
             'phase': np.array(phases, dtype=object)}
 
 
+def _same_mati(status_mati_s: float | None, mati_s: float) -> bool:
+    """Whether the status's ``mati_s`` is the plan's MATI as the status prints it: rounded
+    down to the microsecond (diagnostics' precision rule), never above it."""
+    return status_mati_s is not None and 0.0 <= mati_s - status_mati_s < 1e-6
+
+
 def _read_plant(path: Path) -> dict[str, np.ndarray]:
     try:
         with open(path, newline='', encoding='utf-8') as handle:
@@ -235,7 +241,7 @@ def analyse(out: Path, plan, final: LoopView | None, codes: dict, failure: str |
         monitor_order_errors=None if final is None else final.count('order_errors'),
         monitor_level=None if final is None else final.level,
         match=reported is not None and reported == expected and stamps.size > 0
-        and final.number('mati_s') == plan.mati_s,
+        and _same_mati(final.number('mati_s'), plan.mati_s),
         evidence_files=tuple(str(p) for p in files),
         evidence_violations=None if evidence_starts is None else len(evidence_starts),
         evidence_match=evidence_starts is not None
