@@ -12,6 +12,7 @@ candidate event is then classified, counted and latched by the code that
 
 import numpy as np
 
+from mati_monitor.monitor.arrays import node_sets
 from mati_monitor.monitor.events import LEVELS, Event, LevelChange
 from mati_monitor.monitor.rules import (
     jumps_back,
@@ -353,35 +354,6 @@ class BatchPath:
         self._release_block(stamps, chans, recv, fresh, shared, slow, delay, events)
         return cut, cut < count
 
-    def _node_sets(self, chans: np.ndarray, fresh: np.ndarray, shared: np.ndarray,
-                   senders: np.ndarray) -> tuple[np.ndarray, int, list[int], np.ndarray | None]:
-        """The node bit set of each new transmission (its stamp's messages joined).
-
-        Returns the sets, the open transmission's set and channels after the messages that
-        join it, and each message's transmission number (-1: the open one; None without
-        shared stamps).
-        """
-        slots = np.array([chan.slot for chan in self._channels], dtype=np.int64)
-        masks = np.left_shift(1, slots[senders])
-        open_mask, open_chans = self._tx_mask, self._tx_chans
-        if not shared.any():
-            return masks, open_mask, open_chans, None
-        number = np.cumsum(fresh) - 1
-        if not open_mask:
-            shared = shared & (number >= 0)  # the last transmission is closed: not joined
-        joined = np.flatnonzero(fresh | shared)
-        tx = number[joined]
-        starts = np.flatnonzero(np.diff(tx)) + 1
-        starts = np.concatenate(([0], starts)) if tx.size else starts
-        sets = np.bitwise_or.reduceat(np.left_shift(1, slots[chans[joined]]), starts)
-        owners = tx[starts]
-        if owners.size and owners[0] < 0:
-            open_mask |= int(sets[0])
-            open_chans = open_chans + chans[joined[tx < 0]].tolist()
-            sets, owners = sets[1:], owners[1:]
-        masks[owners] = sets
-        return masks, open_mask, open_chans, number
-
     def _release_block(self, stamps: np.ndarray, chans: np.ndarray, recv: np.ndarray,
                        fresh: np.ndarray, shared: np.ndarray, slow: np.ndarray | None,
                        delay: np.ndarray, events: list) -> None:
@@ -396,7 +368,9 @@ class BatchPath:
         at_fresh = np.flatnonzero(fresh)
         total = at_fresh.size
         sent, senders = stamps[at_fresh], chans[at_fresh]
-        masks, open_mask, open_chans, number = self._node_sets(chans, fresh, shared, senders)
+        masks, open_mask, open_chans, number = node_sets(
+            [chan.slot for chan in channels], self._tx_mask, self._tx_chans, chans, fresh, shared,
+            senders)
         # Closed transmissions: the open one (if any) and each new one but the last, each
         # closed by the next new transmission.
         had_open = bool(open_mask) and total > 0
