@@ -164,9 +164,13 @@ def test_order_errors_are_on_the_verdict_line_and_not_ok(tmp_path, capsys):
 def test_the_exit_code_table_is_in_the_help():
     parser = build_parser()
     sub = next(action for action in parser._actions if action.dest == 'command')
-    text = ' '.join(sub.choices['replay'].format_help().split())
-    assert 'exit codes: 0 OK: no violation, no broken assumption, every live record ' \
-           'confirmed; 1 NOT OK:' in text
+    raw = sub.choices['replay'].format_help()
+    assert 'exit codes:\n  0  OK: no violation of the MATI' in raw  # a table, as written
+    text = ' '.join(raw.split())
+    assert '1 NOT OK: a violation of the MATI (an interval, or a silence to the end of the ' \
+           'bag); or an assumption of the certificate broken: an RR order or persistence ' \
+           'error' in text
+    assert '2 bad input:' in text
     assert '--end-of-bag {silence,ignore}' in text and '--loop NAME' in text
     readme = ' '.join((REPO / 'README.md').read_text(encoding='utf-8').split())
     assert '| 1 | NOT OK:' in readme and '--end-of-bag' in readme

@@ -46,6 +46,19 @@ from mati_monitor.replay import (
 
 __all__ = ['add_arguments', 'run']
 
+#: The exit-code table of ``mati replay --help``.
+EXIT_CODES = """exit codes:
+  0  OK: no violation of the MATI, no broken assumption, every violation the
+     node recorded live (mati_violation) found; near misses alone are OK
+  1  NOT OK: a violation of the MATI (an interval, or a silence to the end of
+     the bag); or an assumption of the certificate broken: an RR order or
+     persistence error, a delay above max_delay_s or the MAD, an interval
+     below h_min, a future or stale stamp; or a live record replay cannot
+     confirm (the verdict line says which)
+  2  bad input: a missing or corrupt bag, an empty or invalid metadata.yaml,
+     a topic of the config that no bag has, a bad config or --loop, nothing
+     checkable"""
+
 #: Below this many messages no progress bar is drawn.
 _PROGRESS_MIN = 200_000
 
@@ -73,12 +86,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              '(silence, default), or is not checked (ignore)')
     parser.add_argument('--no-cache', action='store_true',
                         help='neither read nor write the certificate cache')
-    parser.epilog = ('exit codes: 0 OK: no violation, no broken assumption, every live record '
-                     'confirmed; 1 NOT OK: a violation of the MATI (an interval, or a silence '
-                     'to the end of the bag), an RR order or persistence error, a delay above '
-                     'max_delay_s or the MAD, an interval below h_min, a future or stale stamp, '
-                     'or a live mati_violation record replay cannot confirm (the verdict line '
-                     'says which; near misses alone do not count); 2 bad input')
+    # A table, kept as written (the policy of mati_monitor.replay_report).
+    parser.formatter_class = argparse.RawDescriptionHelpFormatter
+    parser.epilog = EXIT_CODES
+
 
 
 def run(args: argparse.Namespace) -> int:
