@@ -331,11 +331,13 @@ class BatchPath:
             self._delays.update(np.maximum(delays, 0))
             senders = chans if clean else chans[valid]
             for number, chan in enumerate(channels):
+                if chan.max_delay is not None and chan.max_delay >= top:
+                    continue  # the block's largest delay cannot raise it
                 mine = delays if size == 1 else delays[senders == number]
                 if mine.size:
-                    top = int(mine.max())
-                    if chan.max_delay is None or top > chan.max_delay:
-                        chan.max_delay = top
+                    own = int(mine.max())
+                    if chan.max_delay is None or own > chan.max_delay:
+                        chan.max_delay = own
         slow = None  # delay candidates
         if self._delay_limits:
             slow = valid & (delay > min(limit for limit, _ in self._delay_limits))
@@ -367,7 +369,8 @@ class BatchPath:
         channels = self._channels
         at_fresh = np.flatnonzero(fresh)
         total = at_fresh.size
-        sent, senders = stamps[at_fresh], chans[at_fresh]
+        every = total == stamps.size  # the usual case: no gathers
+        sent, senders = (stamps, chans) if every else (stamps[at_fresh], chans[at_fresh])
         masks, open_mask, open_chans, number = node_sets(
             [chan.slot for chan in channels], self._tx_mask, self._tx_chans, chans, fresh, shared,
             senders)
@@ -422,7 +425,7 @@ class BatchPath:
         since = self._since if self._since is not None or not total else [0] * len(self._nodes)
         broke = []
         if closures:
-            for slot in range(len(since)):
+            for slot in range(len(since) if len(since) > 1 else 0):  # one node: runs of 0
                 sent_at = np.flatnonzero(closed_masks & (1 << slot))
                 previous = np.concatenate(([-1 - since[slot]], sent_at))
                 runs = np.concatenate((sent_at, [closures])) - previous - 1
@@ -434,7 +437,8 @@ class BatchPath:
                     reaches = persistence_broken(np.minimum(runs, self._pn), self._pn)
                     broke += [(start + self._pn, slot) for start in previous[reaches].tolist()
                               if start + self._pn >= 0]
-            self._sent_nodes |= int(np.bitwise_or.reduce(closed_masks))
+            if self._sent_nodes != (1 << len(since)) - 1:
+                self._sent_nodes |= int(np.bitwise_or.reduce(closed_masks))
             broke.sort()
 
         # Intervals of the new transmissions.
@@ -517,7 +521,7 @@ class BatchPath:
         # The level after each message that can change it (a new transmission or a
         # candidate): the clock and the newest base as left by the transmissions up to it,
         # the latches as left by the candidates up to it.
-        base = silence_base(sent, recv[at_fresh])
+        base = silence_base(sent, recv if every else recv[at_fresh])
         if total and self._clock <= base[0] and bool((base[1:] >= base[:-1]).all()):
             clocks = base  # the usual case: the clock follows the transmissions
         else:
