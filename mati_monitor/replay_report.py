@@ -18,11 +18,11 @@ code  meaning
 ====  ===========================================================================================
 """
 
-import math
 import os
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+from mati_monitor.certify.display import format_down
 from mati_monitor.errors import EXIT_OK, EXIT_VIOLATIONS
 from mati_monitor.units import format_interval_exact, format_seconds, format_stamp_exact
 
@@ -216,11 +216,6 @@ def verdict(results: Sequence) -> Verdict:
                    exit_code=EXIT_VIOLATIONS if bad else EXIT_OK)
 
 
-def _mati_down(mati_s: float) -> str:
-    """A MATI in seconds to the microsecond, rounded down (never above the certified one)."""
-    return f'{math.floor(mati_s * 1e6) / 1e6:.6f}'
-
-
 def _delay_line(result) -> str:
     status = result.status
     if not result.delays_measured:
@@ -236,7 +231,7 @@ def _protocol_line(result) -> str:
     observed = 'n/a' if status.observed_n is None else str(status.observed_n)
     text = f'  schedule: observed_N {observed}'
     if result.mati_observed_s is not None:
-        text += f' (certified MATI for it {_mati_down(result.mati_observed_s)} s)'
+        text += f' (certified MATI for it {format_down(result.mati_observed_s, 6)} s)'
     if plan.persistent_n is not None:
         text += f'; the certificate assumes persistence {plan.persistent_n}'
     if not plan.protocol_checked:

@@ -6,7 +6,6 @@ is known exactly.
 """
 
 import json
-import math
 import shutil
 import subprocess
 import sys
@@ -29,6 +28,7 @@ from test_replay import (
 )
 
 from mati_monitor.bag import BagWriter, EventRecorder
+from mati_monitor.certify.display import format_down
 from mati_monitor.cli.main import build_parser, main
 from mati_monitor.monitor import Violation
 from mati_monitor.units import NS_PER_S
@@ -233,8 +233,9 @@ def test_a_node_that_skips_its_turn(persistent_config, tmp_path, capsys, monkeyp
     assert doc['verdict']['assumptions'] == {'persistence_errors': 1}
     code, out, _ = _replay(capsys, bag, '--config', persistent_config)
     assert code == 1
-    shown = math.floor(loop['mati_observed_s'] * 1e6) / 1e6  # printed rounded down
-    assert f'schedule: observed_N 4 (certified MATI for it {shown:.6f} s); ' \
+    shown = format_down(loop['mati_observed_s'], 6)  # printed rounded down
+    assert float(shown) <= loop['mati_observed_s']
+    assert f'schedule: observed_N 4 (certified MATI for it {shown} s); ' \
            'the certificate assumes persistence 2' in out
     assert '1 persistence error(s)' in out
     assert out.splitlines()[-1] == ('verdict: NOT OK: no violation of the MATI found in 1 '

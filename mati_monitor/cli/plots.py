@@ -9,13 +9,13 @@ The path checks (:func:`check_plot_path`) run before the work, so that a bad ``-
 nothing; every image is written under a temporary name and renamed when complete.
 """
 
-import math
 import os
 from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 
+from mati_monitor.certify.display import format_down as _down
 from mati_monitor.errors import ConfigError
 from mati_monitor.units import NS_PER_S
 
@@ -24,12 +24,6 @@ __all__ = ['check_plot_format', 'check_plot_path', 'plot_certify', 'plot_replay'
 
 #: Timelines longer than this are drawn as a per-bin envelope (min and max of each bin).
 _PLOT_POINTS = 20_000
-
-
-def _down(mati_s: float, digits: int = 4) -> str:
-    """A MATI for a label, rounded down (a printed MATI never exceeds the certified one)."""
-    scale = 10 ** digits
-    return f'{math.floor(mati_s * scale) / scale:.{digits}f}'
 
 
 def _figure(**kwargs):
