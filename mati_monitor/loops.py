@@ -8,7 +8,7 @@ One YAML file (read with ``yaml.safe_load`` only) drives both the node and offli
         delta: 0.1                      # which delta's certificate (default: the model's first)
         mati: null                      # optional fixed MATI in seconds, skips certification
         warn_ratio: 0.8                 # default 0.8
-        reorder_window: 0.0             # seconds arrivals may be held to merge, default 0
+        reorder_window: 0.002           # seconds arrivals may be held to merge, default 0.002
         rr_order: [1, 0]                # round robin only: the nodes' turn (default ascending)
         max_delay_s: null               # delay (receive - stamp) above this latches WARN
         stamp_tolerance_s: null         # |stamp - receive| beyond this: bad stamp (null: MATI)
@@ -116,7 +116,7 @@ class LoopConfig:
     mati_s: float | None
     warn_ratio: float
     channels: tuple[ChannelConfig, ...]
-    reorder_window_s: float = 0.0
+    reorder_window_s: float = 0.002
     rr_order: tuple[int, ...] | None = None
     max_delay_s: float | None = None
     stamp_tolerance_s: float | None = None
@@ -222,7 +222,7 @@ def _loop(data: Any, index: int, source: str, base: Path | None) -> LoopConfig:
     warn_ratio = _number(data.get('warn_ratio', 0.8), f'{where}: warn_ratio')
     if not 0.0 < warn_ratio <= 1.0:
         raise ConfigError(f'{where}: warn_ratio must be in (0, 1], found {data["warn_ratio"]!r}')
-    window = _number(data.get('reorder_window', 0.0), f'{where}: reorder_window')
+    window = _number(data.get('reorder_window', 0.002), f'{where}: reorder_window')
     if window < 0.0:
         raise ConfigError(f'{where}: reorder_window must be >= 0 seconds, found {window!r}')
     limits = {}

@@ -56,7 +56,7 @@ def test_example_loads_with_defaults(cfg_dir, tmp_path, monkeypatch):
         warn_ratio=0.8,
         channels=(ChannelConfig('/plant/x1', 'std_msgs/msg/Header', 0, 'header'),
                   ChannelConfig('/plant/x2', None, 1, 'header')),
-        reorder_window_s=0.0)
+        reorder_window_s=0.002)
     assert loop.model_path.is_file()
     assert loop.nodes == (0, 1)
 
