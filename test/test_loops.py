@@ -380,3 +380,26 @@ def test_select_loops():
     assert select_loops(loops, None) == tuple(loops)
     with pytest.raises(ConfigError, match=r'no loop x \(the loops are a, b, c\)'):
         select_loops(loops, ['x'])
+
+
+def test_monitor_for_a_plan_passes_every_check(tmp_path):
+    # One place builds the monitor for the node and replay: the plan's MATI, protocol and
+    # certificate checks, the config's delay limit and stamp tolerance.
+    from dataclasses import replace
+
+    from mati_monitor.plan import plan_loop
+
+    text = ('loops:\n  - name: lp\n    mati: 0.1\n    max_delay_s: 0.005\n'
+            '    stamp_tolerance_s: 0.02\n    channels:\n      - {topic: /a, node: 0}\n'
+            '      - {topic: /b, node: 1}\n')
+    plan = plan_loop(load_loops(_write(tmp_path, text))[0])
+    settings = monitor_for(plan, error_hold_ns=7).settings
+    assert (settings.mati_ns, settings.error_hold_ns) == (100_000_000, 7)
+    assert (settings.max_delay_ns, settings.stamp_tolerance_ns) == (5_000_000, 20_000_000)
+    assert (settings.persistent_n, settings.h_min_ns, settings.mad_ns) == (None, None, None)
+    certified = replace(plan, persistent_n=3, h_min_s=0.001, mad_s=0.004)
+    settings = monitor_for(certified).settings
+    assert (settings.persistent_n, settings.h_min_ns, settings.mad_ns) == (3, 1_000_000,
+                                                                          4_000_000)
+    with pytest.raises(ConfigError, match='needs the MATI'):
+        monitor_for(plan.config)
