@@ -49,7 +49,7 @@ import numpy as np
 from scipy.linalg import expm
 
 from mati_monitor.certify.discrete_families import DelayFamily, RoundRobinFamily, SampledFamily
-from mati_monitor.certify.discrete_proof import Proof, _check_cover, prove_family, recheck
+from mati_monitor.certify.discrete_proof import Proof, covers, prove_family, recheck
 from mati_monitor.certify.exact import power_of_two_near
 from mati_monitor.certify.expm_bounds import single_blas_thread
 from mati_monitor.certify.model import Model
@@ -118,8 +118,10 @@ class DiscretePoint:
     certificate: dict = field(repr=False, compare=False, default_factory=dict)
 
     def as_dict(self) -> dict[str, Any]:
-        """Return the issue's JSON point ``{'mad': .., 'mati': .., 'verified': ..}``."""
-        return {'mad': self.mad_s, 'mati': self.mati_s, 'verified': str(self.verified)}
+        """Return the issue's JSON point ``{'mad': .., 'mati': .., 'verified': ..}`` (and the
+        point's own ``'h_min'``: 0 for sampled data without delay)."""
+        return {'mad': self.mad_s, 'mati': self.mati_s, 'verified': str(self.verified),
+                'h_min': self.h_min_s}
 
 
 @dataclass(frozen=True)
@@ -281,26 +283,46 @@ class DiscreteProblem:
         return proof, fam
 
     def recheck(self, point: DiscretePoint) -> bool:
-        """Recheck a point's stored certificate from its P and cells alone (numpy)."""
+        """Recheck a point's stored certificate from its P and cells alone (numpy).
+
+        The cells must cover the whole region the point claims (:func:`claimed_region`) in
+        this problem's time unit, and the condition must hold on every cell with the margins
+        of :func:`mati_monitor.certify.discrete_proof.recheck`.
+        """
         cert = point.certificate
-        if not cert or point.verified is Verified.FAILED:
+        if not cert or point.verified is Verified.FAILED or not point.mati_s > 0.0:
             return False
         from mati_monitor.certify.discrete_families import Cell
-        fam = self.family(point.mad_s * self.omega, point.mati_s * self.omega)
-        cells = [Cell(int(c[0]), *map(float, c[1:])) for c in cert['cells']]
-        if not cells:
-            return False
-        if all(c.s0 == c.s1 for c in cells):
-            try:  # the cells must cover [h_min, mati] without a gap
-                _check_cover(cells, point.h_min_s * self.omega, point.mati_s * self.omega)
-            except ValueError:
+        try:
+            if float(cert['time_scale']) != self.omega or not 0.0 <= point.h_min_s \
+                    <= point.mati_s or point.mad_s < 0.0:
                 return False
-        elif min(c.h0 for c in cells) > point.h_min_s * self.omega or \
-                max(c.h1 for c in cells) < point.mati_s * self.omega:
-            return False  # 2-D (delay) cells: only the h range is checked here
+            fam = self.family(point.mad_s * self.omega, point.mati_s * self.omega)
+            cells = [Cell(int(c[0]), *map(float, c[1:])) for c in cert['cells']]
+            ps = [np.asarray(p, dtype=float) for p in cert['P']]
+        except (KeyError, TypeError, ValueError, IndexError):
+            return False
+        if not cells or any(p.shape != (fam.n, fam.n) for p in ps) or \
+                not covers(cells, self.claimed_region(fam, point)):
+            return False
         with single_blas_thread():
-            ok, _ = recheck(fam, [np.asarray(p, dtype=float) for p in cert['P']], cells)
+            ok, _ = recheck(fam, ps, cells)
         return ok
+
+    def claimed_region(self, fam, point: DiscretePoint) -> dict:
+        """The region ``piece -> (h_lo, h_hi, s_lo, s_hi)`` (program unit) a point claims."""
+        w = self.omega
+        h_lo, h_hi = point.h_min_s * w, point.mati_s * w
+        d_max = getattr(fam, 'd_max', 0.0)
+        if d_max <= 0.0:
+            return {0: (h_lo, h_hi, 0.0, 0.0)} if not hasattr(fam, 'd_max') else \
+                {1: (h_lo, h_hi, 0.0, 0.0)}
+        region = {}
+        if h_lo < d_max:     # d = s h, s in [0, 1]: 0 <= d <= h
+            region[0] = (h_lo, min(d_max, h_hi), 0.0, 1.0)
+        if d_max < h_hi:     # d = s d_max: 0 <= d <= d_max
+            region[1] = (max(d_max, h_lo), h_hi, 0.0, 1.0)
+        return region
 
 
 def _first_unstable(excess, start: float = LIMIT_STEP) -> float | None:

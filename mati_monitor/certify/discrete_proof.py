@@ -29,7 +29,7 @@ from scipy import sparse
 
 from mati_monitor.certify.discrete_families import Cell
 
-__all__ = ['Proof', 'prove_family', 'recheck', 'P_MAX', 'SDP_MARGIN', 'MAX_LMIS',
+__all__ = ['Proof', 'prove_family', 'recheck', 'covers', 'P_MAX', 'SDP_MARGIN', 'MAX_LMIS',
            'MAX_ROUNDS', 'INITIAL_CELLS', 'P_MIN_REL']
 
 #: Upper bound P <= P_MAX I with P >= I (NOTES 1.7: with P >= 1e-6 I the programs came back
@@ -252,6 +252,55 @@ def _check_cover(cells, h_lo: float, h_hi: float) -> None:
         a.h1 >= b.h0 for a, b in zip(cells[:-1], cells[1:], strict=False))
     if not ok:
         raise ValueError('initial cells do not cover the range')
+
+
+def covers(cells, pieces) -> bool:
+    """Whether ``cells`` cover each piece's rectangle (a loaded certificate's check).
+
+    Parameters
+    ----------
+    cells : sequence of Cell
+    pieces : dict
+        ``piece -> (h_lo, h_hi, s_lo, s_hi)``: the region the certificate claims, per piece
+        (``s_lo = s_hi`` for a family without a second parameter).
+
+    Every elementary rectangle between the cells' edges inside a piece's rectangle must lie in
+    one cell of that piece (so overlaps and gaps are both seen; a degenerate ``s`` range is
+    checked as a segment).
+    """
+    for piece, (h_lo, h_hi, s_lo, s_hi) in pieces.items():
+        own = [c for c in cells if c.piece == piece]
+        if not own or h_hi < h_lo:
+            return False
+        box = np.array([[c.h0, c.h1, c.s0, c.s1] for c in own], dtype=float)
+        if not np.isfinite(box).all():
+            return False
+        h_edges = np.unique(np.clip(np.r_[box[:, 0], box[:, 1], h_lo, h_hi], h_lo, h_hi))
+        flat = not s_hi > s_lo
+        s_edges = np.array([s_lo, s_lo]) if flat else \
+            np.unique(np.clip(np.r_[box[:, 2], box[:, 3], s_lo, s_hi], s_lo, s_hi))
+        hit = np.zeros((max(h_edges.size - 1, 1), s_edges.size - 1), dtype=bool)
+        for h0, h1, s0, s1 in box:
+            if h1 < h0 or s1 < s0 or (flat and not s0 <= s_lo <= s1):
+                continue
+            # Elementary rectangles between the edges that this cell contains.
+            i0 = np.searchsorted(h_edges, h0, side='left')
+            i1 = np.searchsorted(h_edges, h1, side='right') - 1
+            if flat:
+                j0, j1 = 0, 1
+            else:
+                j0 = np.searchsorted(s_edges, s0, side='left')
+                j1 = np.searchsorted(s_edges, s1, side='right') - 1
+            if h_edges.size == 1:
+                i0, i1 = (0, 1) if h0 <= h_lo <= h1 else (0, 0)
+            hit[i0:i1, j0:j1] = True
+        if not hit.all():
+            return False
+        # The ends themselves (a closed range: h_max is certified).
+        if not any(c.h0 <= h_lo <= c.h1 for c in own) or \
+                not any(c.h0 <= h_hi <= c.h1 for c in own):
+            return False
+    return True
 
 
 def _split(family, norms, cell, corner: float, bound: float):

@@ -42,12 +42,14 @@ from typing import Any
 
 import numpy as np
 
+from mati_monitor.certify.methods import CertifyMethod, certify_inputs, with_certify_inputs
 from mati_monitor.certify.protocol import Protocol, is_sampled_data, make_protocol
 from mati_monitor.errors import ModelError, finite_number, shown
 from mati_monitor.yamlfile import read_yaml
 
 __all__ = ['LinearNCS', 'Model', 'load_model', 'parse_model', 'ncs_from_plant_controller',
-           'with_protocol', 'suggest_partition', 'NETWORKED_CHOICES']
+           'with_protocol', 'suggest_partition', 'NETWORKED_CHOICES', 'CertifyMethod',
+           'with_certify_inputs']
 
 NETWORKED_CHOICES = ('outputs', 'inputs', 'both')
 
@@ -115,6 +117,15 @@ class Model:
         Where the model came from (for messages).
     digest : str
         SHA-256 of the canonical model content (what a saved certificate is keyed on).
+    method : CertifyMethod
+        ``certify.method``: ``best`` (default: the larger verified MATI of the paper's method
+        and the discrete one), ``paper`` or ``discrete`` (:mod:`mati_monitor.certify.discrete`).
+    h_min_s : float or None
+        ``certify.h_min``: the smallest interval the discrete certificate covers where it
+        needs one (RR, delays); None: the default fraction of the constant-interval limit.
+    mad_s : tuple of float
+        ``certify.mad``: the maximum allowable delays of the discrete certificate, one MATI
+        each (sampled data only for MAD > 0); default ``(0.0,)``.
     """
 
     name: str
@@ -127,6 +138,9 @@ class Model:
     plant: dict | None
     source: str
     digest: str
+    method: CertifyMethod = CertifyMethod.BEST
+    h_min_s: float | None = None
+    mad_s: tuple[float, ...] = (0.0,)
 
     def record(self) -> dict:
         """The model content a certificate records: the loop's own record and the nodes."""
@@ -459,10 +473,12 @@ def parse_model(data: Any, source: str = 'model', default_name: str = 'model') -
                          f'(found {", ".join(forms) if forms else "none"})')
     network = _mapping(data.get('network', {}), f'{where}: network',
                        {'networked', 'nodes', 'protocol'})
-    certify = _mapping(data.get('certify', {}), f'{where}: certify', {'delta'})
+    certify = _mapping(data.get('certify', {}), f'{where}: certify',
+                       {'delta', 'method', 'h_min', 'mad'})
     if 'delta' not in certify:
         raise ModelError(f'{where}: certify.delta is missing (one value or a list)')
     deltas = _deltas(certify['delta'], where)
+    method, h_min, mads = certify_inputs(certify, where)
     if 'protocol' not in network:
         raise ModelError(f'{where}: network.protocol is missing (TOD, RR, sampled-data or '
                          '{lambda, M_W, alpha_W})')
@@ -496,9 +512,10 @@ def parse_model(data: Any, source: str = 'model', default_name: str = 'model') -
         protocol = make_protocol(network['protocol'], len(nodes))
     except ModelError as exc:
         raise ModelError(f'{where}: {exc}') from None
-    return Model(name=name, kind=kind, loop=loop, nodes=nodes, protocol=protocol,
-                 deltas=deltas, networked=networked, plant=plant_data, source=source,
-                 digest=_model_digest(kind, loop, nodes, protocol))
+    model = Model(name=name, kind=kind, loop=loop, nodes=nodes, protocol=protocol,
+                  deltas=deltas, networked=networked, plant=plant_data, source=source,
+                  digest=_model_digest(kind, loop, nodes, protocol))
+    return with_certify_inputs(model, method, h_min, mads)
 
 
 def load_model(path: str | Path) -> Model:
