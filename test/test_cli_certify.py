@@ -169,28 +169,70 @@ def test_the_shipped_models_are_found():
     assert 'loops_example2.yaml' not in names and 'params.yaml' not in names
 
 
-@pytest.mark.parametrize('path', _shipped_models(), ids=lambda p: p.stem)
+#: Shipped models whose discrete certificate takes longer than 10 s (batch reactor RR: ~50 s).
+SLOW_MODELS = {'batch_reactor_rr', 'batch_reactor_sd'}
+
+
+def _table_rows(out):
+    """The delta rows and the discrete rows of a certify table, as dicts keyed by column."""
+    lines = out.splitlines()
+    paper, discrete = {}, {}
+    for j, line in enumerate(lines):
+        if line.split()[:1] == ['delta']:
+            cols = [c.strip() for c in line.strip().split('  ') if c.strip()]
+            for row in lines[j + 1:]:
+                fields = row.split()
+                if not fields or not fields[0].replace('.', '').isdigit():
+                    break
+                # 'improvement' is printed as 'NN %' (two fields) or '-'.
+                if '%' in fields:
+                    at = fields.index('%')
+                    fields[at - 1:at + 1] = [fields[at - 1]]
+                paper[float(fields[0])] = dict(zip(cols, fields, strict=True))
+        if line.split()[:2] == ['MAD', 'tau']:
+            cols = ['MAD', 'tau discrete', 'h_min', 'verified', 'grid', 'seconds']
+            for row in lines[j + 1:]:
+                fields = row.split()
+                if len(fields) != len(cols):
+                    break
+                discrete[float(fields[0])] = dict(zip(cols, fields, strict=True))
+    return paper, discrete
+
+
+@pytest.mark.parametrize('path', [pytest.param(p, marks=pytest.mark.slow)
+                                  if p.stem in SLOW_MODELS else p
+                                  for p in _shipped_models()], ids=lambda p: p.stem)
 def test_printed_values_never_exceed_the_certified_ones(path, capsys):
-    """Every MATI in the table <= its JSON value (gamma, L >=; improvement <=)."""
+    """Every MATI in the table <= its JSON value (gamma, L, h_min >=; improvement <=)."""
     assert main(['certify', str(path)]) == 0
     out = capsys.readouterr().out
     assert main(['certify', str(path), '--json']) == 0    # from the cache, same numbers
     doc = json.loads(capsys.readouterr().out)
-    rows = {}
-    for line in out.splitlines()[2:]:
-        fields = line.split()
-        if fields and fields[-1].replace('.', '').isdigit() and len(fields) >= 10:
-            rows[float(fields[0])] = fields
+    rows, discrete_rows = _table_rows(out)
     assert len(rows) == len(doc['results'])
     for result in doc['results']:
         fields = rows[result['delta']]
         base, improved = result['baseline'], result['improved']
-        if fields[1] != 'none':
-            assert float(fields[1]) <= base['mati']
-        assert float(fields[2]) <= improved['mati']
-        assert float(fields[4]) >= improved['gamma'] and float(fields[5]) >= improved['L']
+        if fields['tau baseline'] != 'none':
+            assert float(fields['tau baseline']) <= base['mati']
+        assert float(fields['tau improved']) <= improved['mati']
+        assert float(fields['gamma']) >= improved['gamma']
+        assert float(fields['L']) >= improved['L']
         if result['improvement'] is not None:
-            assert int(fields[6]) <= 100 * result['improvement']
+            assert int(fields['improvement']) <= 100 * result['improvement']
+        if 'discrete' in doc:
+            top = max(p['mati'] for p in doc['discrete']['points'])
+            assert float(fields['discrete']) <= top
+            assert fields['best'] == ('discrete' if result['best']['method'] == 'discrete'
+                                      else 'paper')
+        else:
+            assert 'discrete' not in fields and 'best' not in fields
+    points = doc.get('discrete', {}).get('points', [])
+    assert len(discrete_rows) == len(points)
+    for point in points:
+        row = discrete_rows[point['mad']]
+        assert float(row['tau discrete']) <= point['mati']
+        assert float(row['h_min']) >= point['h_min']
 
 
 @pytest.mark.parametrize('value, down, up', [(0.477571, '0.4775', '0.4776'),
