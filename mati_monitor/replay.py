@@ -157,8 +157,8 @@ class LoopReplay:
     timeline_exact : bool
         False for loops with a reorder window, whose timeline is the sorted stamps.
     timeline_nodes : numpy.ndarray
-        The network node of each timeline stamp (its first channel's node), for the plot;
-        empty when ``timeline_exact`` is False.
+        The network node of each timeline stamp (the node of its first message), for the
+        plot.
     assumption_events : tuple of (str, int)
         ``(cause, stamp_ns)`` of each RR order (``'order'``), persistence, delay and h_min
         (``'short'``) error, in order (for the plot).
@@ -515,8 +515,24 @@ def _check_loop(loop: LoopConfig, plan: LoopPlan, source: str, reads: list,
         node_of = np.array([chan.node for chan in loop.channels], dtype=np.intp)
         timeline_nodes = node_of[chans[used]] if chans.size else np.zeros(0, dtype=np.intp)
     else:
-        timeline = np.unique(stamps[stamps > 0])
-        timeline_nodes = np.zeros(0, dtype=np.intp)
+        # Released in stamp order: the sorted distinct stamps the monitor could use (not
+        # zero, within the stamp tolerance, from the start of measuring on), each for the
+        # node of its first message (for the plot only; the verdict is the monitor's).
+        settings = monitor.settings
+        tolerance = settings.stamp_tolerance_ns
+        tolerance = plan.mati_ns if tolerance is None else tolerance
+        usable = (stamps > 0) & (np.abs(stamps - recv) <= tolerance)
+        if settings.start_when_all_channels and usable.any():
+            firsts = [np.flatnonzero(usable & (chans == index))[:1]
+                      for index in range(len(loop.channels))]
+            start = max(int(first[0]) for first in firsts) if all(f.size for f in firsts) \
+                else stamps.size
+            usable[:start] = False
+        valid = np.flatnonzero(usable)
+        timeline, first = np.unique(stamps[valid], return_index=True)
+        node_of = np.array([chan.node for chan in loop.channels], dtype=np.intp)
+        timeline_nodes = node_of[chans[valid[first]]] if timeline.size else \
+            np.zeros(0, dtype=np.intp)
     live = compare_live(recorded, violations, int(timeline[0]) if timeline.size else None,
                          newest, end_of_bag)
     return LoopReplay(plan=plan, stamp=source, messages=int(stamps.size), malformed=malformed,

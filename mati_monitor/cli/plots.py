@@ -218,7 +218,9 @@ def replay_figure(results: Sequence, bags: Sequence = ()):
         keep = steps > 0
         intervals = steps[keep] / NS_PER_S
         x = line_s[1:][keep]
-        over = intervals > mati_s
+        # The monitor's violations (not a recomputation): the intervals they closed.
+        closed = [v.stamp_ns for v in result.violations if v.kind == 'interval']
+        over = np.isin(stamps[1:][keep], np.asarray(closed, dtype=np.int64))
         _stems(timeline, x[~over], intervals[~over], 'tab:blue', 'interval', _PLOT_POINTS)
         if over.any():
             timeline.vlines(x[over], 0.0, intervals[over], color='tab:red', lw=1.0)
@@ -294,12 +296,9 @@ def replay_figure(results: Sequence, bags: Sequence = ()):
                                bins=np.linspace(0.0, max(node_top, mati_s) * 1.05, 40),
                                color='0.5', orientation='horizontal', log=True)
                 node_hist.set_xlim(left=0.5)
-            per_node.set_title('per-node intervals (time between two transmissions of one '
-                               'node; a transmission counts for the node of its first message)',
-                               fontsize=9)
-        else:
-            per_node.set_title('per-node intervals: not drawn (reorder window: the timeline '
-                               'is the sorted stamps)', fontsize=9)
+        per_node.set_title('per-node intervals (time between two transmissions of one node; '
+                           'a transmission counts for the node of its first message)',
+                           fontsize=9)
         per_node.set_xlabel('time since the first transmission [s]')
         per_node.set_ylabel('node interval [s]')
         per_node.set_ylim(0.0, max(node_top, mati_s) * 1.3)
