@@ -76,7 +76,7 @@ def run_stream(kind: str, rate: float, seconds: float, domain: int, tmp: Path,
     """Run one receiver under a published stream; return counts and CPU seconds."""
     if kind.startswith('monitor'):
         record = 'events' if kind.startswith('monitor+events') else 'off'
-        window = None if kind.endswith('window') else window
+        window = None if kind.endswith('+window') else window
         receiver = start_node(loops_file(tmp, mati=10.0, reorder_window=window), domain,
                               tmp / 'cache', record=record, log_dir=str(tmp / 'logs'),
                               status_period=0.5)
@@ -155,16 +155,20 @@ def main() -> None:
     parser.add_argument('--trials', type=int, default=40)
     parser.add_argument('--latency-only', action='store_true',
                         help='skip the throughput runs')
-    parser.add_argument('--windows', help='comma-separated reorder windows (s) to compare')
+    parser.add_argument('--windows', help="comma-separated reorder windows (s) to compare; "
+                        "'default' for the loop config's default")
     parser.add_argument('--rate', type=float, default=5000.0, help='with --windows')
     args = parser.parse_args()
     domain = next_domain_id()
     with tempfile.TemporaryDirectory() as tmp_name:
         tmp = Path(tmp_name)
         if args.windows:
-            for window in (float(w) for w in args.windows.split(',')):
-                r = run_stream('monitor', args.rate, args.seconds, domain, tmp, window)
-                print(f'reorder_window {window:g} s at {args.rate:.0f} msgs/s: counted '
+            for text in args.windows.split(','):
+                # 'default': no reorder_window key, the loop config's default (loops.py).
+                window = None if text == 'default' else float(text)
+                r = run_stream('monitor-' + text, args.rate, args.seconds, domain, tmp,
+                               window)
+                print(f'reorder_window {text} s at {args.rate:.0f} msgs/s: counted '
                       f'{r["counted"]}/{r["sent"]}, {r["transmissions"]} transmissions, '
                       f'{r["late"]} late, {r["lost"]} reported lost by the middleware, '
                       f'CPU {r["cpu"]:.2f} s; '

@@ -99,3 +99,33 @@ def test_offered_qos_of_discovered_publishers():
     assert entries[1]['history'] == 'keep_last' and entries[1]['depth'] == 7
     assert entries[1]['reliability'] == 'reliable'
     assert offered_qos_yaml([]) == ''
+
+
+def test_pick_type_takes_the_one_usable_type_of_the_graph():
+    from mati_monitor.ros.graph import pick_type
+
+    # A stray publisher of a headerless type beside a correct one: the correct one is taken.
+    assert pick_type(('geometry_msgs/msg/PointStamped', 'std_msgs/msg/Float64'), True) == \
+        ('geometry_msgs/msg/PointStamped', None)
+    msg_type, reason = pick_type(('std_msgs/msg/Float64',), True)
+    assert msg_type is None and 'std_msgs/msg/Float64 without a header' in reason
+    # With stamp: receive any installed type serves; two of them: the user must choose.
+    msg_type, reason = pick_type(('std_msgs/msg/Float64', 'std_msgs/msg/String'), False)
+    assert msg_type is None and 'several types' in reason and 'give the type' in reason
+    msg_type, reason = pick_type(('nosuch_msgs/msg/Thing',), False)
+    assert msg_type is None and 'unknown message type' in reason
+
+
+def test_slowest_deadline_ignores_publishers_that_offer_none():
+    from rclpy.duration import Duration
+    from rclpy.qos import QoSProfile
+
+    from mati_monitor.ros.graph import slowest_deadline_ns
+
+    none = QoSProfile(depth=1)
+    infinite = QoSProfile(depth=1, deadline=Duration(nanoseconds=2**63 - 1))
+    half = QoSProfile(depth=1, deadline=Duration(seconds=0.5))
+    tenth = QoSProfile(depth=1, deadline=Duration(seconds=0.1))
+    assert slowest_deadline_ns([none, infinite]) is None
+    assert slowest_deadline_ns([none, tenth, half, infinite]) == 500_000_000
+    assert slowest_deadline_ns([]) is None

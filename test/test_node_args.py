@@ -133,3 +133,27 @@ def test_test_domain_ids_come_from_the_environment(monkeypatch):
     base, count = ros_harness._BASE, ros_harness._COUNT
     ids = [ros_harness.next_domain_id() for _ in range(2 * count)]
     assert all(base <= i < base + count for i in ids) and len(set(ids)) == count
+
+
+def test_log_lines_and_status_show_the_same_numbers(tmp_path):
+    # The issue's case: the log printed 0.0693854, the status 0.06939. Now both 6 decimals.
+    from mati_monitor.diagnostics import status_report
+    from mati_monitor.loops import load_loops
+    from mati_monitor.monitor import ChannelSpec, LoopMonitor, MonitorSettings, Violation
+    from mati_monitor.plan import plan_loop
+    from mati_monitor.ros.eventlog import violation_line
+
+    path = tmp_path / 'loops.yaml'
+    path.write_text('loops:\n  - name: lp\n    mati: 0.0693854\n    channels:\n'
+                    '      - {topic: /a, node: 0}\n')
+    plan = plan_loop(load_loops(path)[0], use_cache=False)
+    mon = LoopMonitor('lp', [ChannelSpec('/a', 0)], MonitorSettings(mati_ns=plan.mati_ns))
+    t0 = 10**12
+    events = ()
+    for stamp in (t0, t0 + 10_000_000, t0 + 10_000_000 + 80_123_456):
+        events += mon.observe(stamp, 0, stamp)
+    violation = next(e for e in events if isinstance(e, Violation))
+    kv = dict(status_report(mon.status(t0 + 90_123_456), plan).values)
+    line = violation_line('lp', violation)
+    assert f'interval {kv["last_interval_s"]} s > MATI {kv["mati_s"]} s' in line, (line, kv)
+    assert kv['mati_s'] == '0.069385' and kv['last_interval_s'] == '0.080124'
