@@ -5,17 +5,30 @@ either the loop's fixed ``mati`` or the certified, checked MATI of its model for
 delta (from the certificate cache when the model digest matches, else computed). The node
 and ``mati replay`` both call it, so that live and offline verdicts use the same number.
 
+With ``certify.method: best`` (the default) the MATI is the larger verified one of the
+paper's method and the discrete certificate (:mod:`mati_monitor.certify.discrete_store`), and
+the plan then carries that certificate's h_min and MAD for the monitor.
+
 For a loop with l >= 2 nodes the plan also holds the certified MATI of the same loop under
-the protocol ``{persistent: N}`` for N = l .. l + 3 (:attr:`LoopPlan.mati_by_n`, cached like
-the loop's own certificate), so that the monitor can state the MATI certified for the
-persistence it actually observes (:func:`mati_for_observed_n`).
+the protocol ``{persistent: N}`` for N = l .. l + 3 (:attr:`LoopPlan.mati_by_n`, the paper's
+method, cached like the loop's own certificate), so that the monitor can state the MATI
+certified for the persistence it actually observes (:func:`mati_for_observed_n`).
 """
 
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from fractions import Fraction
 
 from mati_monitor.certify import Verified, load_model, load_or_certify, require
+from mati_monitor.certify.discrete_store import (
+    DISCRETE,
+    PAPER,
+    best_of,
+    inputs_for,
+    load_or_certify_discrete,
+    wanted,
+)
 from mati_monitor.certify.display import format_down, format_up
 from mati_monitor.certify.model import Model, with_protocol
 from mati_monitor.certify.protocol import persistent
@@ -23,7 +36,8 @@ from mati_monitor.errors import CertificationError, ConfigError
 from mati_monitor.loops import LoopConfig, check_nodes
 from mati_monitor.units import NS_PER_S
 
-__all__ = ['LoopPlan', 'plan_loop', 'mati_to_ns', 'mati_for_observed_n', 'PERSISTENCE_SPAN']
+__all__ = ['LoopPlan', 'plan_loop', 'mati_to_ns', 'mati_for_observed_n', 'PERSISTENCE_SPAN',
+           'h_min_to_plan', 'mad_to_plan']
 
 #: mati_by_n covers N = l .. l + PERSISTENCE_SPAN.
 PERSISTENCE_SPAN = 3
@@ -42,11 +56,12 @@ class LoopPlan:
     mati_s : float
         The certified (or fixed) value in seconds, before rounding.
     delta : float or None
-        The certified delta (None for a fixed MATI).
+        The certified delta (None for a fixed MATI and the discrete method, which has none).
     method : str
-        ``'fixed'``, or ``'hertneck2021 k=0.893'`` (the improved bound of Corollary 1 / the SOS
-        certificate at that k); ``'discrete'`` is reserved for the second certificate method
-        (issue 11).
+        ``'fixed'``, ``'hertneck2021 k=0.893'`` (the improved bound of Corollary 1 / the SOS
+        certificate at that k) or ``'discrete'`` (the exact discretisation,
+        :mod:`mati_monitor.certify.discrete`): whichever verified MATI is larger under the
+        model's ``certify.method: best`` (or the one asked for).
     verified : Verified
         ``'exact'``, ``'numeric'``, or ``'fixed'`` for a configured MATI.
     protocol : str or None
@@ -69,8 +84,11 @@ class LoopPlan:
         delta, for N = l .. l + 3 (ascending; an N without a certificate is left out); empty
         for a fixed MATI or a single node.
     h_min_s, mad_s : float or None
-        Shortest allowed interval and maximum allowable delay of a certificate that has them
-        (the discrete method); None for this method.
+        Shortest allowed interval (rounded up to a whole ns) and maximum allowable delay
+        (rounded down to a whole ns) of the discrete point used; None for the paper's method,
+        for sampled data without delay (no h_min needed) and for MAD 0 (no delay certified:
+        delays are reported, not checked against a MAD). The monitor checks intervals against
+        the MATI *at this MAD* and delays against this MAD: one certified box.
     max_delay_s, stamp_tolerance_s : float or None
         Copied from the loop config (the monitor's delay limit and bad-stamp tolerance).
     """
@@ -180,28 +198,95 @@ def plan_loop(loop: LoopConfig, use_cache: bool = True,
     model = load_model(loop.model_path)
     check_nodes(loop, model.protocol.nodes)  # issue 10 §6: the node and replay alike
     delta = loop.delta if loop.delta is not None else model.deltas[0]
-    cert, origin = load_or_certify(model, (delta,), use_cache=use_cache)
-    result = require(cert, delta)
-    best = result.improved
+    use_paper, use_discrete = wanted(model.method)
+    discrete, discrete_origin = None, None
+    if use_discrete:
+        discrete, discrete_origin = load_or_certify_discrete(
+            model, inputs_for(model, loop.rr_order), use_cache=use_cache)
+    result, origin, paper_error = None, None, None
+    if use_paper:
+        try:
+            cert, origin = load_or_certify(model, (delta,), use_cache=use_cache)
+            result = require(cert, delta)
+        except CertificationError as exc:
+            paper_error = exc
+    paper = result.improved if result is not None else None
+    best = best_of(paper.mati_s if paper is not None else None, discrete)
+    if best is None:
+        if paper_error is not None:
+            raise paper_error
+        raise CertificationError(f'{model.name}: the discrete method proved no MATI '
+                                 f'(certify.method {model.method})')
     strict = model.protocol.sampled_data
-    plan = LoopPlan(config=loop, mati_ns=mati_to_ns(best.mati_s, strict), mati_s=best.mati_s,
-                    delta=delta, method=f'hertneck2021 k={best.k:.4g}', verified=best.verified,
-                    protocol=model.protocol.name, gamma=best.gamma, L=best.L, k=best.k,
-                    baseline_mati_s=None if result.baseline is None or not result.baseline.ok
-                    else result.baseline.mati_s, origin=origin,
-                    protocol_checked=model.protocol.checked, persistent_n=model.protocol.N,
-                    mati_by_n=_mati_by_n(model, delta, best.mati_s, use_cache, log),
-                    max_delay_s=loop.max_delay_s, stamp_tolerance_s=loop.stamp_tolerance_s)
+    common = dict(config=loop, mati_ns=mati_to_ns(best.mati_s, strict), mati_s=best.mati_s,
+                  protocol=model.protocol.name, baseline_mati_s=None if result is None or
+                  result.baseline is None or not result.baseline.ok
+                  else result.baseline.mati_s, protocol_checked=model.protocol.checked,
+                  persistent_n=model.protocol.N,
+                  mati_by_n=() if paper is None else
+                  _mati_by_n(model, delta, paper.mati_s, use_cache, log),
+                  max_delay_s=loop.max_delay_s, stamp_tolerance_s=loop.stamp_tolerance_s)
+    if best.point is None:
+        plan = LoopPlan(delta=delta, method=f'{PAPER} k={paper.k:.4g}',
+                        verified=paper.verified, gamma=paper.gamma, L=paper.L, k=paper.k,
+                        origin=origin, **common)
+    else:
+        point = best.point
+        plan = LoopPlan(delta=None, method=DISCRETE, verified=point.verified,
+                        origin=discrete_origin, h_min_s=h_min_to_plan(point.h_min_s),
+                        mad_s=mad_to_plan(point.mad_s), **common)
     if log:
-        # Rounded down (MATIs) and up (gamma, L): a log line never claims more than checked.
-        log(f'loop {loop.name}: MATI {format_down(best.mati_s, 6)} s (delta={delta:g}, '
-            f'k={best.k:.4g}, gamma={format_up(best.gamma, 6)}, L={format_up(best.L, 6)}, '
-            f'protocol {model.protocol.name}, '
-            f'verified {best.verified}; certificate {origin})')
-        if not plan.protocol_checked:
-            log(f'loop {loop.name}: protocol {model.protocol.name}: assumed, not observable '
-                'by a passive monitor')
-        if plan.mati_by_n:
-            log(f'loop {loop.name}: MATI for persistence ' + ', '.join(
-                f'N={n}: {format_down(mati, 6)} s' for n, mati in plan.mati_by_n))
+        _log_plan(log, loop, model, plan, paper, discrete)
     return plan
+
+
+def h_min_to_plan(h_min_s: float) -> float | None:
+    """The h_min the monitor checks: the certified one rounded *up* to a whole ns.
+
+    ``monitor_for`` rounds seconds to the nearest ns; a value that is a whole number of ns
+    survives that exactly, so the monitor never accepts an interval below the certified
+    h_min. None when the certificate needs none (sampled data without delay).
+    """
+    if not h_min_s > 0.0:
+        return None
+    return math.ceil(Fraction(h_min_s) * NS_PER_S) / NS_PER_S
+
+
+def mad_to_plan(mad_s: float) -> float | None:
+    """The MAD the monitor checks: the certified one rounded *down* to a whole ns.
+
+    None for MAD 0: a certificate without delay, like the paper's method, assumes
+    transmissions arrive when sent; the monitor then reports delays (and checks the loop's
+    ``max_delay_s``) but does not warn on every positive one (README "Two certificates").
+    """
+    if not mad_s > 0.0:
+        return None
+    return math.floor(Fraction(mad_s) * NS_PER_S) / NS_PER_S
+
+
+def _log_plan(log, loop, model, plan, paper, discrete) -> None:
+    # Rounded down (MATIs) and up (gamma, L, h_min): a log line never claims more than checked.
+    if paper is not None:
+        log(f"loop {loop.name}: paper's method MATI {format_down(paper.mati_s, 6)} s "
+            f'(delta={loop.delta if loop.delta is not None else model.deltas[0]:g}, '
+            f'k={paper.k:.4g}, gamma={format_up(paper.gamma, 6)}, L={format_up(paper.L, 6)}, '
+            f'protocol {model.protocol.name}, verified {paper.verified})')
+    if discrete is not None:
+        log(f'loop {loop.name}: discrete method ' + ', '.join(
+            f'MAD {format_down(p.mad_s, 6)} s: ' +
+            (f'MATI {format_down(p.mati_s, 6)} s (h_min {format_up(p.h_min_s, 6)} s, '
+             f'{p.verified})' if p.mati_s > 0.0 else 'no MATI proven')
+            for p in discrete.points))
+    checks = ''
+    if plan.h_min_s is not None:
+        checks += f', h_min {format_up(plan.h_min_s, 6)} s'
+    if plan.mad_s is not None:
+        checks += f', MAD {format_down(plan.mad_s, 6)} s'
+    log(f'loop {loop.name}: monitoring MATI {format_down(plan.mati_s, 6)} s from '
+        f'{plan.method}{checks} (verified {plan.verified}; certificate {plan.origin})')
+    if not plan.protocol_checked:
+        log(f'loop {loop.name}: protocol {model.protocol.name}: assumed, not observable '
+            'by a passive monitor')
+    if plan.mati_by_n:
+        log(f"loop {loop.name}: paper's method MATI for persistence " + ', '.join(
+            f'N={n}: {format_down(mati, 6)} s' for n, mati in plan.mati_by_n))

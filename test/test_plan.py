@@ -5,6 +5,7 @@ from pathlib import Path
 
 import pytest
 
+from mati_monitor.certify import load_model, load_or_certify, require
 from mati_monitor.loops import parse_loops
 from mati_monitor.plan import PERSISTENCE_SPAN, mati_for_observed_n, plan_loop
 
@@ -54,7 +55,9 @@ def test_tod_plan_says_the_protocol_is_not_checked_and_grades_by_persistence():
 def test_rr_and_persistent_plans(tmp_path):
     rr = plan_loop(_loop('example2_rr.yaml'))
     assert rr.protocol_checked is True and rr.persistent_n is None
-    assert dict(rr.mati_by_n)[2] == rr.mati_s            # RR is persistent N = l
+    # mati_by_n is the paper's method; RR is persistent N = l, so N = 2 is its RR value.
+    paper, _ = load_or_certify(load_model(CONFIG / 'example2_rr.yaml'), (0.1,))
+    assert dict(rr.mati_by_n)[2] == require(paper, 0.1).improved.mati_s
     p3 = plan_loop(_loop(_persistent_model(tmp_path, 3)))
     assert p3.protocol == 'persistent' and p3.persistent_n == 3 and p3.protocol_checked
     assert dict(p3.mati_by_n)[3] == p3.mati_s

@@ -120,11 +120,16 @@ def best_point(result: DiscreteResult | None) -> DiscretePoint | None:
 def best_of(paper_mati_s: float | None, result: DiscreteResult | None) -> Best | None:
     """The larger verified MATI of the paper's point and the discrete points (None: neither).
 
-    On a tie the paper's method is kept (it needs no h_min). The MAD the monitor then checks
-    is the chosen point's (README "Two certificates").
+    The paper's method certifies no delay: it counts as MAD 0 and competes only when MAD 0 is
+    asked for (``certify.mad`` lists 0, the default) or the discrete method did not run. So
+    ``mad: [0.1]`` means "monitor delays up to 0.1 s": the plan then uses the discrete point
+    and checks delays against its MAD. On a tie the paper's method is kept (it needs no
+    h_min), between discrete points the larger MAD (README "Two certificates").
     """
     point = best_point(result)
     paper = paper_mati_s if paper_mati_s is not None and paper_mati_s > 0.0 else None
+    if result is not None and all(p.mad_s > 0.0 for p in result.points):
+        paper = None
     if point is not None and (paper is None or point.mati_s > paper):
         return Best(point.mati_s, DISCRETE, point)
     return None if paper is None else Best(paper, PAPER)
