@@ -12,7 +12,6 @@ against (issue 11: the larger verified MATI; README "Two certificates").
 
 import hashlib
 import json
-import math
 import os
 import tempfile
 from dataclasses import dataclass
@@ -41,7 +40,7 @@ FORMAT_VERSION = 1
 #: Per MAD point: no further bisection trial starts after this many seconds (the trial under
 #: way finishes; the largest value proven so far is reported, never an unproven one). Keeps
 #: ``mati certify`` of the batch reactor with RR under a minute on the 2-core machine.
-DEFAULT_TIME_BUDGET_S = 30.0
+DEFAULT_TIME_BUDGET_S = 20.0
 #: ``best.method`` values of ``mati certify --json``.
 PAPER = 'hertneck2021'
 DISCRETE = 'discrete'
@@ -291,7 +290,3 @@ def wanted(method: CertifyMethod) -> tuple[bool, bool]:
     """``(paper, discrete)``: which certificates a ``certify.method`` computes."""
     return method is not CertifyMethod.DISCRETE, method is not CertifyMethod.PAPER
 
-
-def finite_or_none(value: float | None) -> float | None:
-    """``value`` when it is a finite number, else None (JSON has no inf/nan)."""
-    return value if value is not None and math.isfinite(value) else None

@@ -20,7 +20,7 @@ from mati_monitor.errors import EXIT_OK, EXIT_USAGE
 
 #: Repeated here (not imported) so that ``mati --help`` does not load the certify stack;
 #: test_cli_certify checks it equals discrete_store.DEFAULT_TIME_BUDGET_S.
-DEFAULT_TIME_BUDGET_S = 30.0
+DEFAULT_TIME_BUDGET_S = 20.0
 
 __all__ = ['add_arguments', 'run', 'format_table', 'positive_float', 'nonnegative_float',
            'step_float', 'format_down', 'format_up']
