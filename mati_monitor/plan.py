@@ -21,14 +21,6 @@ from dataclasses import dataclass
 from fractions import Fraction
 
 from mati_monitor.certify import Verified, load_model, load_or_certify, require
-from mati_monitor.certify.discrete_store import (
-    DISCRETE,
-    PAPER,
-    best_of,
-    inputs_for,
-    load_or_certify_discrete,
-    wanted,
-)
 from mati_monitor.certify.display import format_down, format_up
 from mati_monitor.certify.model import Model, with_protocol
 from mati_monitor.certify.protocol import persistent
@@ -195,6 +187,15 @@ def plan_loop(loop: LoopConfig, use_cache: bool = True,
             log(f'loop {loop.name}: fixed MATI {loop.mati_s:g} s from the config (not '
                 'certified here)')
         return plan
+    # Loaded here: the discrete method needs scipy.linalg (0.6 s), fixed-MATI loops do not.
+    from mati_monitor.certify.discrete_store import (
+        DISCRETE,
+        PAPER,
+        best_of,
+        inputs_for,
+        load_or_certify_discrete,
+        wanted,
+    )
     model = load_model(loop.model_path)
     check_nodes(loop, model.protocol.nodes)  # issue 10 §6: the node and replay alike
     delta = loop.delta if loop.delta is not None else model.deltas[0]
