@@ -107,8 +107,9 @@ def status_report(status: LoopStatus, plan: LoopPlan, note: str | None = None,
         none cannot deliver, whatever its publisher believes. The channels without one are
         marked ``(no publisher)`` in the start-up clause ``waiting for a first message on``.
     lost : mapping of int to int, optional
-        Per channel index, the messages the middleware reported lost (``<topic>/lost_messages``,
-        ``n/a`` for a channel without that count: not subscribed, or the RMW cannot tell).
+        Per channel index, the messages known lost (``<topic>/lost_messages``: the larger of
+        the middleware's message-lost count and the gaps in a single publisher's sequence
+        numbers, so a lower bound); ``n/a`` for a channel without a count (not subscribed).
     """
     lost = lost or {}
     observed_n = status.observed_n
@@ -213,7 +214,8 @@ def status_notes(status: LoopStatus, *, pending: Mapping[int, str] | None = None
         Per channel index, messages the middleware reported lost: each channel with some is
         named (lost messages make intervals look longer than they were).
     lost_supported : bool, optional
-        False when the RMW does not report lost messages: said once per status.
+        False when the RMW has no message-lost event: said in every status (the counts then
+        rest on the publishers' sequence numbers alone).
     slow_deadlines : mapping of int to int, optional
         Per channel index, the longest Deadline QoS (ns) a publisher offers when it is longer
         than the loop's MATI (the publisher promises less than the certificate needs).
@@ -238,7 +240,8 @@ def status_notes(status: LoopStatus, *, pending: Mapping[int, str] | None = None
         notes.append('messages lost by the middleware (intervals may look longer): '
                      + ', '.join(lossy))
     if not lost_supported:
-        notes.append('lost messages not reported by this RMW')
+        notes.append("no message-lost events from this RMW: lost_messages counts only gaps in "
+                     "a single publisher's sequence numbers")
     for index, deadline_ns in sorted((slow_deadlines or {}).items()):
         notes.append(f'a publisher of {status.channels[index].name} offers deadline '
                      f'{seconds_up(deadline_ns)} s > MATI {seconds_down(status.mati_ns)} s')

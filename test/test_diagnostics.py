@@ -156,7 +156,8 @@ def test_lost_messages_and_slow_deadlines_are_keys_and_notes(tmp_path):
     assert notes == ('messages lost by the middleware (intervals may look longer): /t/b 7',
                      'a publisher of /t/c offers deadline 0.500000 s > MATI 0.100000 s')
     assert status_notes(status, lost_supported=False) == \
-        ('lost messages not reported by this RMW',)
+        ("no message-lost events from this RMW: lost_messages counts only gaps in a single "
+         "publisher's sequence numbers",)
 
 
 def test_interval_companion_follows_its_documented_layout(tmp_path):

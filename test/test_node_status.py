@@ -95,7 +95,7 @@ def test_companion_topic_and_lost_messages(tmp_path):
         _stop(proc, probe)
     kv = values(loop_status(msg, 'lp'))
     assert kv['/t/x1/lost_messages'] == '0' and kv['/t/x2/lost_messages'] == '0'
-    assert 'not reported by this RMW' not in loop_status(msg, 'lp').message
+    assert 'no message-lost events' not in loop_status(msg, 'lp').message
     last = [m for m in got if m.data[0] == m.data[0]][-1]
     labels = last.layout.dim[0].label.split(',')
     assert labels[:4] == ['last_interval_s', 'mati_s', 'max_interval_s', 'level']

@@ -24,7 +24,6 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rclpy.serialization import serialize_message
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
-from mati_monitor.bag import MalformedMessageError, header_stamp_ns
 from mati_monitor.diagnostics import (
     INTERVAL_LAYOUT,
     interval_values,
@@ -48,6 +47,7 @@ from mati_monitor.monitor import (
 from mati_monitor.plan import plan_loop
 from mati_monitor.ros.args import one_line, param_source, resolve_path
 from mati_monitor.ros.eventlog import THROTTLED, event_line, violation_line
+from mati_monitor.ros.feed import LoopState, lost_counts, make_callback, set_single
 from mati_monitor.ros.graph import (
     check_type,
     full_type_name,
@@ -82,35 +82,6 @@ _LOG_THROTTLE_NS = NS_PER_S
 _BURST_NS = 50_000_000
 
 
-class _Loop:
-    """Runtime state of one monitored loop inside the node."""
-
-    def __init__(self, plan, monitor, clock_is_ros: bool) -> None:
-        self.plan = plan
-        self.monitor = monitor
-        self.clock_is_ros = clock_is_ros
-        self.timer = None
-        self.recorder = None
-        self.interval_pub = None
-        self.recording_error_logged = False
-        self.malformed = 0
-        count = len(plan.config.channels)
-        self.pending: dict[int, str] = {}     # channel index -> topic still to subscribe
-        self.failed: dict[int, str] = {}      # channel index -> why it is not subscribed
-        self.tried: dict[int, tuple] = {}     # channel index -> graph types last tried
-        self.subscriptions: dict[int, object] = {}  # channel index -> rclpy Subscription
-        # A channel is fed only once its subscription has matched a publisher (issue 13).
-        self.matched = [False] * count
-        self.lost: dict[int, int] = {}        # channel index -> messages lost (middleware)
-        self.lost_supported = True
-        self.publisher_counts: dict[int, int] = {}
-        self.slow_deadlines: dict[int, int] = {}  # channel index -> offered deadline > MATI
-        self.deferred = False
-        self.last_log_ns = -_LOG_THROTTLE_NS
-        self.logged_at: dict[str, int] = {}   # event kind -> last log (steady ns)
-        self.suppressed = 0
-
-
 class MatiMonitorNode(Node):
     """Monitor live transmission intervals of networked loops against their certified MATI."""
 
@@ -118,7 +89,7 @@ class MatiMonitorNode(Node):
         super().__init__('mati_monitor', **kwargs)
         # The process arguments: a relative path set in a params file is relative to it.
         self._argv = sys.argv if argv is None else list(argv)
-        self._loops: list[_Loop] = []
+        self._loops: list[LoopState] = []
         self._closed = False
         try:
             self._setup()
@@ -164,7 +135,7 @@ class MatiMonitorNode(Node):
                 f'loop {loop_cfg.name}: monitoring MATI {seconds_down(plan.mati_ns)} s '
                 f'(protocol {plan.protocol or "n/a"}, protocol_checked '
                 f'{str(plan.protocol_checked).lower()})')
-            loop = _Loop(plan, monitor, clock_is_ros=stamps == {'header'})
+            loop = LoopState(plan, monitor, clock_is_ros=stamps == {'header'})
             loop.interval_pub = self.create_publisher(
                 Float64MultiArray, self._interval_topic(loop_cfg.name), STATUS_QOS)
             self._loops.append(loop)
@@ -291,7 +262,7 @@ class MatiMonitorNode(Node):
         infos = self.get_publishers_info_by_topic(topic)
         return offered_qos_yaml([info.qos_profile for info in infos]) if infos else None
 
-    def _check_recorder(self, loop: _Loop) -> None:
+    def _check_recorder(self, loop: LoopState) -> None:
         """Log once when a loop's recording stopped (at start or later: a full disk, a log
         directory gone); /mati_status carries the reason from then on."""
         recorder = loop.recorder
@@ -300,11 +271,14 @@ class MatiMonitorNode(Node):
             self.get_logger().error(f'loop {loop.plan.config.name}: recording disabled: '
                                     f'{recorder.error}')
 
-    def _subscribe(self, loop: _Loop, index: int, msg_type: str, cls) -> None:
+    def _subscribe(self, loop: LoopState, index: int, msg_type: str, cls) -> None:
         chan = loop.plan.config.channels[index]
         full_type = full_type_name(msg_type)
-        callback = self._make_callback(loop, index, chan.topic, full_type,
-                                       chan.stamp == 'header')
+        use_header = chan.stamp == 'header'
+        # The receive time on the stamp clock: see feed.make_callback.
+        callback = make_callback(loop, index, chan.topic, full_type, use_header,
+                                 lambda events, lp=loop: self._handle(lp, events),
+                                 self.get_clock() if use_header and self._sim_time else None)
         events = {'matched': lambda info, lp=loop, i=index: self._on_matched(lp, i, info)}
         if loop.lost_supported:
             events['message_lost'] = lambda info, lp=loop, i=index: self._on_lost(lp, i, info)
@@ -335,15 +309,16 @@ class MatiMonitorNode(Node):
         self.get_logger().info(f'loop {loop.plan.config.name}: subscribed to {chan.topic} '
                                f'({full_type}, node {chan.node}, stamp {chan.stamp})')
 
-    def _on_matched(self, loop: _Loop, index: int, info) -> None:
+    def _on_matched(self, loop: LoopState, index: int, info) -> None:
         if info.current_count > 0:
             loop.matched[index] = True
+        set_single(loop, index, info.current_count)
         self._check_deadline_qos(loop, index)
 
-    def _on_lost(self, loop: _Loop, index: int, info) -> None:
+    def _on_lost(self, loop: LoopState, index: int, info) -> None:
         loop.lost[index] = int(info.total_count)
 
-    def _check_deadline_qos(self, loop: _Loop, index: int) -> None:
+    def _check_deadline_qos(self, loop: LoopState, index: int) -> None:
         """Note a publisher whose offered Deadline is longer than the MATI (issue 10 §4)."""
         topic = loop.plan.config.channels[index].topic
         slowest = slowest_deadline_ns(
@@ -393,52 +368,17 @@ class MatiMonitorNode(Node):
                 count = sub.get_publisher_count()
                 if count and not loop.matched[index]:
                     loop.matched[index] = True
+                set_single(loop, index, count)
                 if loop.publisher_counts.get(index) != count:
                     loop.publisher_counts[index] = count
                     self._check_deadline_qos(loop, index)
 
     # ------------------------------------------------------------------ hot path
 
-    def _make_callback(self, loop: _Loop, index: int, topic: str, msg_type: str,
-                       use_header: bool):
-        observe = loop.monitor.observe
-        recorder_add = loop.recorder.add if loop.recorder is not None else None
-        matched = loop.matched
-        subscriptions = loop.subscriptions
-        # The receive time on the stamp clock (CONTRACT "Clocks"): rmw's received_timestamp
-        # is system time, which is ROS time unless use_sim_time; then it is the ROS clock's
-        # now at reception (header loops only: receive stamps stay on the system clock).
-        sim_clock = self.get_clock() if use_header and self._sim_time else None
-
-        def callback(data: bytes, info) -> None:
-            if not matched[index]:
-                # Fed only once the subscription has matched a publisher (one rcl call per
-                # message until then; the matched event usually comes first).
-                if not subscriptions[index].get_publisher_count():
-                    return
-                matched[index] = True
-            recv = info['received_timestamp']
-            if use_header:
-                try:
-                    stamp = header_stamp_ns(data)
-                except MalformedMessageError:
-                    loop.malformed += 1
-                    return
-                at = recv if sim_clock is None else sim_clock.now().nanoseconds
-            else:
-                stamp = at = recv
-            if recorder_add is not None:
-                recorder_add(topic, msg_type, data, recv, info['source_timestamp'])
-            events = observe(stamp, index, at)
-            if events:
-                self._handle(loop, events)
-
-        return callback
-
-    def _now_ns(self, loop: _Loop) -> int:
+    def _now_ns(self, loop: LoopState) -> int:
         return self.get_clock().now().nanoseconds if loop.clock_is_ros else time.time_ns()
 
-    def _on_watchdog(self, loop: _Loop) -> None:
+    def _on_watchdog(self, loop: LoopState) -> None:
         # The timer is never re-armed from the message callbacks (that would cost an rcl
         # call per message). New messages only move the deadline later, so a timer armed for
         # the previous deadline fires early, never late: it then re-arms for the current one.
@@ -465,7 +405,7 @@ class MatiMonitorNode(Node):
             loop.timer.timer_period_ns = period
             loop.timer.reset()
 
-    def _handle(self, loop: _Loop, events) -> None:
+    def _handle(self, loop: LoopState, events) -> None:
         # The verdict goes out first: logging (to /rosout) and writing the evidence's
         # pre-window take milliseconds and must not delay the ERROR on /mati_status.
         if any(isinstance(event, LevelChange) for event in events):
@@ -511,7 +451,7 @@ class MatiMonitorNode(Node):
         self._burst_timer.cancel()
         self._publish_now()
 
-    def _log_violation(self, loop: _Loop, event: Violation) -> None:
+    def _log_violation(self, loop: LoopState, event: Violation) -> None:
         # Throttled on the steady clock: ROS time may jump back (a bag played in a loop).
         now = time.monotonic_ns()
         if now - loop.last_log_ns < _LOG_THROTTLE_NS:
@@ -541,7 +481,7 @@ class MatiMonitorNode(Node):
             # Matched on this side: a publisher may see the monitor before the monitor sees it.
             publishers = {index: sub.get_publisher_count()
                           for index, sub in loop.subscriptions.items()}
-            lost = loop.lost if loop.lost_supported else None
+            lost = lost_counts(loop)
             notes = status_notes(
                 status, pending=loop.pending, failed=loop.failed, malformed=loop.malformed,
                 lost=lost, lost_supported=loop.lost_supported,
@@ -592,3 +532,4 @@ def _interval_message(status, plan) -> Float64MultiArray:
                                           stride=len(INTERVAL_LAYOUT))]
     msg.data = [float(value) for value in interval_values(status, plan)]
     return msg
+
