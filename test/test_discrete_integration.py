@@ -315,3 +315,17 @@ def test_replay_checks_delays_against_the_mad(tmp_path, capsys):
     assert loop['delay_warnings'] == 1 and loop['short_intervals'] == 0
     assert loop['max_delay_s'] == pytest.approx(0.25)
     assert code == 1
+
+
+def test_the_loop_rr_order_is_the_order_certified():
+    model = load_model(CONFIG / 'example2_rr.yaml')
+    assert inputs_for(model, (0, 1)).rr_order is None          # the default: one cache entry
+    assert inputs_for(model, (1, 0)).rr_order == (1, 0)
+    assert inputs_for(load_model(CONFIG / 'example2_sd.yaml'), (0,)).rr_order is None
+    plan = plan_loop(_loop(CONFIG / 'example2_rr.yaml', rr_order=[1, 0]))
+    result, origin = load_or_certify_discrete(model, inputs_for(model, (1, 0)))
+    assert origin == 'cache' and result.rr_order == (1, 0)
+    assert plan.method == 'discrete' and plan.mati_s == result.points[0].mati_s
+    # Two nodes: the order (1, 0) is the same cycle as (0, 1), so the same limit.
+    assert result.limit_s == pytest.approx(load_or_certify_discrete(model)[0].limit_s,
+                                           rel=1e-9)
