@@ -130,11 +130,6 @@ class MatiMonitorNode(Node):
                                   'same stamp source (header or receive)')
             plan = plan_loop(loop_cfg, use_cache=use_cache, log=self.get_logger().info)
             monitor = monitor_for(plan, error_hold_ns=error_hold_ns)
-            # At the status precision (rounded down), as /mati_status shows it.
-            self.get_logger().info(
-                f'loop {loop_cfg.name}: monitoring MATI {seconds_down(plan.mati_ns)} s '
-                f'(protocol {plan.protocol or "n/a"}, protocol_checked '
-                f'{str(plan.protocol_checked).lower()})')
             loop = LoopState(plan, monitor, clock_is_ros=stamps == {'header'})
             loop.interval_pub = self.create_publisher(
                 Float64MultiArray, self._interval_topic(loop_cfg.name), STATUS_QOS)
