@@ -8,10 +8,11 @@ publisher's deadline, recording disabled), :func:`interval_values` the numeric c
 ``/mati_status/<loop>/interval``.
 
 Precision (one rule for the status values and the node's log lines): durations in seconds
-with 6 decimals (1 us). A MATI (``mati_s``, ``mati_observed_s``, ``baseline_mati_s``,
-``h_min_s``, ``mad_s``) is rounded *down* to the microsecond, a measured duration (intervals,
-delays, silences) *up*, so a printed interval is never below the one measured and a printed
-MATI never above the certified one. Ratios and ``delta`` have 4 decimals. A value that does
+with 6 decimals (1 us). A certified upper bound (``mati_s``, ``mati_observed_s``,
+``baseline_mati_s``, ``mad_s``) is rounded *down* to the microsecond, the certified lower
+bound ``h_min_s`` and a measured duration (intervals, delays, silences) *up*, so a printed
+interval is never below the one measured and a printed bound never claims more than the
+certificate. Ratios and ``delta`` have 4 decimals. A value that does
 not exist yet (no interval, no delay, no certificate for the observed N) reads ``n/a``; the
 key is always there.
 """
@@ -141,7 +142,9 @@ def status_report(status: LoopStatus, plan: LoopPlan, note: str | None = None,
         ('verified', str(plan.verified)),
         ('protocol', plan.protocol or MISSING),
         ('baseline_mati_s', _mati_text(plan.baseline_mati_s)),
-        ('h_min_s', _mati_text(plan.h_min_s)),
+        # h_min is a lower bound of the certified intervals: shown rounded up.
+        ('h_min_s', MISSING if plan.h_min_s is None
+         else seconds_up(math.ceil(plan.h_min_s * NS_PER_S))),
         ('mad_s', _mati_text(plan.mad_s)),
         ('started', 'true' if status.started else 'false'),
         ('duplicates', str(status.duplicates)),

@@ -171,3 +171,12 @@ def test_interval_companion_follows_its_documented_layout(tmp_path):
     assert numbers['last_interval_s'] == status.last_interval_ns / 1e9 == 0.01
     assert numbers['level'] == float(int(status.level)) == 0.0
     assert numbers['last_delay_s'] == 0.0 and numbers['violations'] == 0.0
+
+
+def test_certified_bounds_are_shown_on_the_safe_side(tmp_path):
+    plan = replace(_plan(tmp_path), h_min_s=0.0100000004, mad_s=0.0500000006,
+                   baseline_mati_s=0.0999999999)
+    kv = _values(status_report(_status(), plan))
+    # h_min is a lower bound (shown up), the MAD and the MATIs upper bounds (shown down).
+    assert kv['h_min_s'] == '0.010001' and kv['mad_s'] == '0.050000'
+    assert kv['baseline_mati_s'] == '0.099999' and kv['mati_s'] == '0.100000'
