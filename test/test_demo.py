@@ -15,8 +15,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import CONFIG
 
 from mati_monitor.bag import VIOLATION_METADATA, open_bag
+from mati_monitor.certify.discrete import constant_interval_limit
+from mati_monitor.certify.model import load_model
 from mati_monitor.demo.analysis import LoopView
 from mati_monitor.demo.schedule import BAND_NS, ScheduleSettings, TransmissionSchedule
 from mati_monitor.demo.supervise import _prepare_out, format_table
@@ -95,6 +98,7 @@ def test_analysis_counts_intervals_and_late_deliveries(tmp_path):
     (out / 'plant.csv').write_text('stamp_ns,x1,x2,u1,kick\n'
                                    f'{t0},1,-0.5,0,0\n{t0 + 500 * ms},0.6,-0.2,0.1,0\n')
     plan = SimpleNamespace(mati_ns=MATI_NS, mati_s=MATI_NS / 1e9, delta=0.1, k=0.89,
+                           method='hertneck2021 k=0.89',
                            baseline_mati_s=0.1399, verified='exact', protocol='TOD',
                            config=SimpleNamespace(warn_ratio=0.8))
     final = LoopView('WARN', 'WARN', {'mati_s': repr(MATI_NS / 1e9), 'violations': '2',
@@ -191,7 +195,8 @@ def _schedule_csv(path: Path):
 def _check_run(out: Path, summary: dict, mati_ns: int) -> None:
     """What every run must show: the verdicts match the schedule, evidence and plot exist."""
     assert summary['mati_ns'] == mati_ns
-    assert summary['monitor_mati_s'] == summary['mati_s']
+    # /mati_status shows the MATI rounded down to its 6 decimals: never above the certified one.
+    assert 0 <= summary['mati_s'] - summary['monitor_mati_s'] < 1e-6
     stamps, phases = _schedule_csv(out / 'schedule.csv')
     intervals = np.diff(stamps)
     assert len(stamps) == summary['produced_transmissions']
@@ -211,8 +216,8 @@ def _check_run(out: Path, summary: dict, mati_ns: int) -> None:
     assert summary['near_mati_intervals'] == 0
     # The monitor saw every transmission (one may be in flight at its last status).
     assert 0 <= summary['compared_transmissions'] - summary['monitor_transmissions'] <= 1
-    assert summary['monitor_max_interval_s'] == pytest.approx(summary['interval_max_s'],
-                                                              abs=1e-9)
+    # Measured durations are shown rounded up to the status's 6 decimals.
+    assert 0 <= summary['monitor_max_interval_s'] - summary['interval_max_s'] < 1e-6 + 1e-12
     # Evidence: MCAP files whose violation records name exactly the produced gaps.
     files = [Path(p) for p in summary['evidence_files']]
     assert files and all(p.is_file() and p.suffix == '.mcap' for p in files)
@@ -279,8 +284,12 @@ def test_demo_rr_stops_cleanly_on_ctrl_c(tmp_path):
     assert '=== mati demo summary ===' in rest and 'interrupted by Ctrl-C' in rest
     summary = json.loads((out / 'summary.json').read_text())
     assert summary['protocol'] == 'RR' and summary['interrupted'] is True
-    # Round robin certifies a smaller MATI than TOD (M_W = sqrt(2)).
-    assert 0.15 < summary['mati_s'] < 0.2817
+    # For round robin the exact discretisation (issue 11) certifies more than the paper's
+    # method (0.1996 s): the demo monitors against it, below the loop's constant-interval
+    # limit (a certificate above it would be wrong).
+    assert summary['method'] == 'discrete'
+    limit = constant_interval_limit(load_model(CONFIG / 'example2_rr.yaml'))
+    assert 0.1996 < summary['mati_s'] < limit
     assert summary['monitor_order_errors'] == 0
     _check_run(out, summary, summary['mati_ns'])
     assert _own_processes(tmp_path / 'cache') == []

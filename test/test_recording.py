@@ -35,8 +35,12 @@ LEVEL_ERROR = b'\x02'
 
 
 def _config(tmp_path: Path) -> Path:
+    # Some tests stamp messages 300 ms ahead of their send time (lead_ns) to make an interval
+    # > MATI without a real silence; the default stamp tolerance (the MATI) would reject such
+    # stamps as future ones, so the tolerance is widened here.
     path = tmp_path / 'loops.yaml'
     path.write_text(f'loops:\n  - name: {LOOP}\n    mati: {MATI}\n    warn_ratio: 0.8\n'
+                    '    stamp_tolerance_s: 1.0\n'
                     '    channels:\n'
                     '      - {topic: /t/x1, node: 0, type: std_msgs/msg/Header}\n'
                     '      - {topic: /t/x2, node: 1, type: geometry_msgs/msg/PointStamped}\n')
@@ -521,7 +525,9 @@ def test_sigkill_leaves_a_part_file_that_mati_recover_restores(session, mode):
     assert match, result.stdout
     saved, target = int(match.group(1)), Path(match.group(2))
     assert target == parts[0].with_name(parts[0].name.removesuffix('.part'))
-    assert parts[0].exists()                   # the input is left as it was
+    # The input keeps its bytes, renamed so that the node no longer lists it at start.
+    kept = parts[0].with_name(parts[0].name + '.recovered')
+    assert not parts[0].exists() and kept.stat().st_size == size
     bag = check_round_trip(target, sender)
     assert len(bag.records) == saved
     loop_records = [r for r in bag.records if r.topic in TOPICS]

@@ -33,6 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from mati_monitor.bag import VIOLATION_METADATA, open_bag
+from mati_monitor.certify.display import format_down
 from mati_monitor.cli.plots import plot_demo
 from mati_monitor.demo.schedule import BAND_NS
 from mati_monitor.units import NS_PER_S, format_fixed
@@ -70,7 +71,8 @@ class DemoResult:
     protocol: str
     seed: int
     duration_s: float
-    delta: float
+    delta: float | None
+    method: str
     mati_s: float
     mati_ns: int
     baseline_mati_s: float | None
@@ -219,7 +221,7 @@ def analyse(out: Path, plan, final: LoopView | None, codes: dict, failure: str |
             print(f'mati demo: warning: no plot: {exc}', file=sys.stderr)
     result = DemoResult(
         protocol=args.protocol, seed=args.seed, duration_s=args.duration, delta=plan.delta,
-        mati_s=plan.mati_s,
+        method=plan.method, mati_s=plan.mati_s,
         mati_ns=mati_ns, baseline_mati_s=plan.baseline_mati_s, k=plan.k,
         verified=plan.verified,
         monitor_mati_s=None if final is None else _opt(final.number('mati_s')),
@@ -263,11 +265,16 @@ def analyse(out: Path, plan, final: LoopView | None, codes: dict, failure: str |
 def print_summary(r: DemoResult, out: Path) -> None:
     """Print the summary of a run (the lines end with the files it wrote)."""
     fmt = format_fixed
+    if r.delta is None:
+        # The discrete certificate (issue 11) gave the larger MATI: no delta, baseline or k.
+        certified = (f'certified MATI ({r.protocol}): {format_down(r.mati_s)} s ({r.method}, '
+                     f'verified {r.verified}); ')
+    else:
+        certified = (f'certified MATI ({r.protocol}, delta {r.delta:g}): baseline '
+                     f'{fmt(r.baseline_mati_s)} s (k = 0), improved {format_down(r.mati_s)} s '
+                     f'(k = {fmt(r.k, 3)}, verified {r.verified}); ')
     lines = ['', '=== mati demo summary ===',
-             f'certified MATI ({r.protocol}, delta {r.delta:g}): baseline '
-             f'{fmt(r.baseline_mati_s)} s (k = 0), improved {r.mati_s:.4f} s '
-             f'(k = {fmt(r.k, 3)}, verified {r.verified}); '
-             f'the monitor checked against {fmt(r.monitor_mati_s)} s',
+             f'{certified}the monitor checked against {fmt(r.monitor_mati_s, 6)} s',
              f'network produced: {r.produced_transmissions} transmissions; of the '
              f"{r.compared_intervals} intervals up to the monitor's last status: max "
              f'{fmt(r.interval_max_s)} s, p99 {fmt(r.interval_p99_s)} s, mean '

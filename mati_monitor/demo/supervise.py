@@ -21,6 +21,7 @@ import sys
 import time
 from pathlib import Path
 
+from mati_monitor.certify.display import format_down, format_up
 from mati_monitor.certify.model import load_model
 from mati_monitor.demo.analysis import LoopView, analyse, print_summary
 from mati_monitor.demo.schedule import QUIET_S, WARMUP_S, static_feedback
@@ -402,9 +403,16 @@ def run_demo(args: argparse.Namespace) -> int:
         f'(ROS_DOMAIN_ID {os.environ.get("ROS_DOMAIN_ID", "0")}), protocol {args.protocol}, '
         f'seed {args.seed}')
     plan = plan_loop(loop_cfg)
-    print(f'certified MATI ({loop_cfg.model_path.name}, delta {plan.delta:g}): baseline '
-        f'{format_fixed(plan.baseline_mati_s)} s (k = 0), improved {plan.mati_s:.4f} s '
-        f'(k = {plan.k:.3f}, verified {plan.verified}; certificate {plan.origin})')
+    if plan.delta is None:
+        # The discrete certificate (issue 11) was the larger one: no delta, no k.
+        h_min = '' if plan.h_min_s is None else f', h_min {format_up(plan.h_min_s)} s'
+        print(f'certified MATI ({loop_cfg.model_path.name}): {format_down(plan.mati_s)} s '
+              f'({plan.method}{h_min}, verified {plan.verified}; certificate {plan.origin})')
+    else:
+        print(f'certified MATI ({loop_cfg.model_path.name}, delta {plan.delta:g}): baseline '
+              f'{format_down(plan.baseline_mati_s) if plan.baseline_mati_s else "-"} s '
+              f'(k = 0), improved {format_down(plan.mati_s)} s (k = {plan.k:.3f}, verified '
+              f'{plan.verified}; certificate {plan.origin})')
     print(f'network: intervals mostly 0.3-0.9 x MATI, excursions to 1.1-1.5 x MATI; loop config '
         f'{config}')
     if dropped:
