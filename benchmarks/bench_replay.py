@@ -3,10 +3,13 @@
 Usage::
 
     python benchmarks/bench_replay.py [--messages N] [--baseline N] [--repeat N] [--dir DIR]
+                                      [--reorder-window S]
 
 Writes (not timed) a bag of ``std_msgs/msg/Header`` messages on two topics, alternating, one
 every millisecond, with a planned number of intervals in the warning band and above the MATI
-(2 ms), under a temporary directory (or ``--dir``, kept for reruns). Then times, best of
+(2 ms), under a temporary directory (or ``--dir``, kept for reruns); the loop's
+``reorder_window`` is ``--reorder-window`` (default: the loop default, 0.002 s). Then times,
+best of
 ``--repeat``:
 
 - the whole ``mati replay BAG --config LOOPS.yaml --json`` pipeline (``cli.main`` in this
@@ -94,11 +97,12 @@ def make_bag(path: Path, count: int) -> float:
     return time.perf_counter() - start
 
 
-def write_config(path: Path) -> Path:
+def write_config(path: Path, window_s: float | None = None) -> Path:
     chans = ''.join(f'      - {{topic: {topic}, node: {number}}}\n'
                     for number, topic in enumerate(TOPICS))
+    window = '' if window_s is None else f'    reorder_window: {window_s!r}\n'
     path.write_text(f'loops:\n  - name: bench\n    mati: {MATI_S}\n    warn_ratio: 0.8\n'
-                    f'    channels:\n{chans}')
+                    f'{window}    channels:\n{chans}')
     return path
 
 
@@ -152,15 +156,20 @@ def main(argv: list[str] | None = None) -> int:
                         help='messages fed to the per-message observe() loop (extrapolated)')
     parser.add_argument('--repeat', type=int, default=3)
     parser.add_argument('--dir', type=Path, help='keep the bag here (default: a temp dir)')
+    parser.add_argument('--reorder-window', type=float, default=None, metavar='S',
+                        help="the loop's reorder_window in seconds (default: the loop "
+                             'default)')
     args = parser.parse_args(argv)
     _check_encoding()
     with contextlib.ExitStack() as stack:
         root = args.dir or Path(stack.enter_context(tempfile.TemporaryDirectory()))
         root.mkdir(parents=True, exist_ok=True)
         bag = root / f'mati_bench_replay_{args.messages}.mcap'
-        config = write_config(root / 'bench_loops.yaml')
+        config = write_config(root / 'bench_loops.yaml', args.reorder_window)
         written = make_bag(bag, args.messages)
         count = args.messages
+        (loop_cfg,) = load_loops(config)
+        print(f'reorder_window: {loop_cfg.reorder_window_s} s')
         print(f'{count:,} std_msgs/msg/Header messages on {len(TOPICS)} topics, '
               f'{bag.stat().st_size / 1e6:.1f} MB, {bag}'
               + (f' (written in {written:.1f} s, not timed)' if written else ' (reused)'))
@@ -193,7 +202,6 @@ def main(argv: list[str] | None = None) -> int:
                 return opened.arrivals(list(TOPICS), 'header')
 
         read_s, arrivals = best_of(args.repeat, read)
-        (loop_cfg,) = load_loops(config)
         plan = plan_loop(loop_cfg)
 
         def analyse():

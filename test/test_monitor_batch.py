@@ -10,7 +10,11 @@ them (so that gaps reported as silences are closed inside a batch), and compare 
 and the complete public snapshot (``LoopMonitor.snapshot()``: counts, statistics, latches,
 level, the reorder buffer, quantile histograms cell by cell) after each batch. The block
 sizes of the vectorised path are drawn as well, down to one message, so that block ends,
-resets at block starts and the per-message runs after resets are all exercised.
+resets at block starts and the per-message runs after resets are all exercised. The same
+is done with a reorder window (drawn from 1 ns to 3 MATI, sometimes with a capacity of 1 to
+3 arrivals), stamps out of order across channels by less than the window, bursts received
+at one time and receive times going back: the heap, arrival queue and watermark are part of
+the snapshot compared.
 """
 
 import dataclasses
@@ -100,13 +104,17 @@ def _assert_same(scalar: LoopMonitor, batch: LoopMonitor, nows) -> None:
 
 
 @st.composite
-def _streams(draw):
+def _streams(draw, window=False):
     """A monitor configuration and a stream of (stamp, channel, receive time) batches.
 
     Receive times follow a receive clock that only moves on (but for a time reset, where it
     jumps back with the stamps); stamps lag it by a drawn delay, or are drawn ahead of it,
     beyond the stamp tolerance either way, or shared between channels of different nodes.
-    The new checks (persistence, delays, h_min, start-up) are drawn on or off.
+    The new checks (persistence, delays, h_min, start-up) are drawn on or off. With
+    ``window`` a reorder window (and sometimes a tiny reorder capacity) is drawn too, and
+    stamps out of order across channels by less than the window ('jitter'), bursts of
+    messages received at one time ('burst') and receive times going back ('recv_back', bad
+    input the per-message path accepts).
     """
     channels = draw(st.integers(1, 3))
     nodes = draw(st.integers(1, channels))
@@ -129,12 +137,18 @@ def _streams(draw):
               'max_delay_ns': draw(st.none() | st.integers(0, tol)),
               'mad_ns': draw(st.none() | st.integers(0, tol)),
               'h_min_ns': draw(st.none() | st.integers(1, max(1, warn)))}
-    kinds = st.sampled_from(['ok', 'ok', 'ok', 'warn', 'violation', 'far', 'dup', 'zero',
-                             'shared', 'shared', 'late', 'reset', 'same_channel', 'check',
-                             'future', 'stale', 'ahead', 'short'])
+    names = ['ok', 'ok', 'ok', 'warn', 'violation', 'far', 'dup', 'zero', 'shared', 'shared',
+             'late', 'reset', 'same_channel', 'check', 'future', 'stale', 'ahead', 'short']
+    width = 0
+    if window:
+        width = draw(st.integers(1, 3 * mati) | st.integers(1, 4))
+        config['reorder_window_ns'] = width
+        config['reorder_capacity'] = draw(st.sampled_from([10_000, 10_000, 1, 2, 3]))
+        names += ['jitter', 'jitter', 'jitter', 'burst', 'recv_back']
+    kinds = st.sampled_from(names)
     pick = st.integers(0, channels - 1) | st.sampled_from(favourite)
     ops = draw(st.lists(st.tuples(kinds, pick, st.integers(0, 1 << 20)),
-                        min_size=1, max_size=120))
+                        min_size=8 if window else 1, max_size=120))
     newest = now = T0
     last_of = {}
     batches, current = [], []
@@ -145,7 +159,14 @@ def _streams(draw):
             current = []
             continue
         recv = None
-        if kind == 'ok':
+        if kind == 'jitter':
+            stamp = max(1, newest - salt % (width + 1))
+        elif kind == 'burst':
+            stamp, recv = newest + 1 + salt % max(1, warn), now
+        elif kind == 'recv_back':
+            stamp = newest + 1 + salt % max(1, warn)
+            recv = max(stamp, now - 1 - salt % (width + 1))
+        elif kind == 'ok':
             stamp = newest + 1 + salt % max(1, warn - 1)
         elif kind == 'short':
             stamp = newest + 1 + salt % max(1, config['h_min_ns'] or 1)
@@ -177,7 +198,8 @@ def _streams(draw):
             now = recv
         if recv is None:
             recv = max(now, stamp + (salt >> 4) % (tol + 1))
-        now = max(now, recv)
+        if kind != 'recv_back':
+            now = max(now, recv)
         if stamp > 0 and kind not in ('future', 'stale'):
             newest = max(newest, stamp)
             last_of[chan] = max(last_of.get(chan, stamp), stamp)
@@ -228,23 +250,36 @@ def test_observe_many_equals_observe_loop(case):
         _set_blocks(old)
 
 
-@settings(max_examples=60, deadline=None)
-@given(_streams(), st.integers(1, 50))
-def test_reorder_window_falls_back_to_the_same_loop(case, window):
-    channels, nodes, config, batches, _ = case
-    scalar, batch = _pair(channels, nodes, reorder_window_ns=window, **config)
-    for items, check_at in batches:
-        stamps = np.array([item[0] for item in items], dtype=np.int64)
-        chans = np.array([item[1] for item in items], dtype=np.int64)
-        recv = np.array([item[2] for item in items], dtype=np.int64)
-        expected, _ = _loop(scalar, stamps, chans, recv)
-        assert _event_fields(batch.observe_many(stamps, chans, recv)) == \
-            _event_fields(expected)
-        if check_at is not None:
-            assert batch.check_deadline(check_at, check_at) == \
-                scalar.check_deadline(check_at, check_at)
-    assert batch.flush() == scalar.flush()
-    _assert_same(scalar, batch, (T0 + 10**9,))
+@settings(max_examples=400, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(_streams(window=True), st.booleans())
+def test_observe_many_with_a_reorder_window_equals_observe_loop(case, expire_on_checks):
+    # The vectorised reorder buffer against observe(): events and the complete snapshot
+    # (heap, arrival queue, watermark, arrival count included) after every batch, deadline
+    # checks with and without expiring the buffer, and the flush.
+    channels, nodes, config, batches, blocks = case
+    scalar, batch = _pair(channels, nodes, **config)
+    old = _set_blocks(blocks)
+    newest = T0
+    try:
+        for items, check_at in batches:
+            stamps = np.array([item[0] for item in items], dtype=np.int64)
+            chans = np.array([item[1] for item in items], dtype=np.int64)
+            recv = np.array([item[2] for item in items], dtype=np.int64)
+            expected, _ = _loop(scalar, stamps, chans, recv)
+            got = batch.observe_many(stamps, chans, recv)
+            assert isinstance(got, tuple)
+            assert _event_fields(got) == _event_fields(expected)
+            newest = int(stamps.max()) if stamps.size else newest
+            _assert_same(scalar, batch, (newest, newest + config['mati_ns'] + 1))
+            if check_at is not None:
+                when = check_at if expire_on_checks else None
+                assert batch.check_deadline(check_at, when) == \
+                    scalar.check_deadline(check_at, when)
+                _assert_same(scalar, batch, (check_at,))
+        assert batch.flush(newest + 1) == scalar.flush(newest + 1)
+        _assert_same(scalar, batch, (newest + 1,))
+    finally:
+        _set_blocks(old)
 
 
 @settings(max_examples=200, deadline=None)

@@ -23,6 +23,7 @@ from mati_monitor.monitor.rules import (
     silence_base,
     stamp_fault,
 )
+from mati_monitor.monitor.window import WindowPath
 
 __all__ = ['BatchPath']
 
@@ -37,7 +38,7 @@ _MAX_SCALAR_RUN = 1 << 16
 _MAX_SLOTS = 62
 
 
-class BatchPath:
+class BatchPath(WindowPath):
     """Mixin of :class:`~mati_monitor.monitor.LoopMonitor`: :meth:`observe_many`.
 
     It holds no state of its own; it reads and updates the monitor's slots and calls its
@@ -64,8 +65,11 @@ class BatchPath:
         there on go through :meth:`observe` for a short run before the next block, so densely
         repeated resets cost no more than the per-message path. The state afterwards --
         counts, statistics, quantile sketches, latches, level -- and the events are exactly
-        those of calling :meth:`observe` for each message in order. With a reorder window,
-        messages (and loops of more than 62 nodes) are fed to :meth:`observe` one by one.
+        those of calling :meth:`observe` for each message in order. With a reorder window
+        the buffer is computed from the arrays too (:mod:`mati_monitor.monitor.window`); a
+        block stops before a message where receive times go back or the buffer could reach
+        ``reorder_capacity``, which goes through :meth:`observe` like a reset. Loops of more
+        than 62 nodes are fed to :meth:`observe` one by one.
 
         Parameters
         ----------
@@ -124,7 +128,7 @@ class BatchPath:
             raise IndexError(f'loop {self.name!r}: channel index {high} out of range '
                              f'({len(self._channels)} channels)')
         events: list = []
-        if self._window or len(self._nodes) > _MAX_SLOTS:
+        if len(self._nodes) > _MAX_SLOTS:
             self._observe_each(stamps, chans, recv, events, used)
             return tuple(events) if events else NO_EVENTS
         stamps = stamps.astype(np.int64, copy=False)
@@ -207,12 +211,14 @@ class BatchPath:
 
     def _observe_block(self, stamps: np.ndarray, chans: np.ndarray, recv: np.ndarray,
                        events: list, used: np.ndarray | None) -> tuple[int, bool]:
-        """Vectorised :meth:`observe` of a block (no reorder window) up to its first reset.
+        """Vectorised :meth:`observe` of a block up to its first reset.
 
         Returns how many messages were consumed and whether a time reset stopped it: all,
         those before the first message that jumps back by the reset threshold (that message
-        is not consumed), or those before the message that starts measuring. "No earlier
-        stamp" is 0 in the arrays below: every stamp that counts is > 0.
+        is not consumed), those before the message that starts measuring, or (with a reorder
+        window) those before a message the vectorised buffer cannot take (see
+        ``_window_limit``; reported like a reset). "No earlier stamp" is 0 in the arrays
+        below: every stamp that counts is > 0.
         """
         count = stamps.size
         channels = self._channels
@@ -276,9 +282,9 @@ class BatchPath:
         else:
             valid = good & ~duplicate
             merged = np.where(valid, stamps, 0)
-        # The running maximum of the earlier valid stamps is the last transmission (and the
-        # newest stamp: without a window they coincide).
-        last = self._last
+        # The running maximum of the earlier valid stamps is the newest stamp (without a
+        # window also the last transmission).
+        last = self._newest
         running = np.maximum.accumulate(merged)
         prior = np.empty(count, dtype=np.int64)
         prior[0] = 0 if last is None else last
@@ -289,6 +295,8 @@ class BatchPath:
         # prior - stamp >= threshold > 0 needs prior > stamp > 0: no sentinel case passes.
         reset = jumps_back(prior, stamps, self._reset_threshold) & valid
         cut = int(np.argmax(reset)) if reset.any() else count
+        if self._window and cut:
+            cut = self._window_limit(recv, valid, cut)
         if not cut:
             return 0, True
         if cut < count:
@@ -343,6 +351,9 @@ class BatchPath:
             slow = valid & (delay > min(limit for limit, _ in self._delay_limits))
             if not slow.any():
                 slow = None
+        if self._window:
+            self._window_release(stamps, chans, recv, valid, slow, delay, events)
+            return cut, cut < count
         fresh = stamps > prior
         late = stamps < prior
         shared = stamps == prior
