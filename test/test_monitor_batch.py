@@ -336,6 +336,52 @@ def test_million_messages_with_resets_equal_the_loop():
     assert status.order_errors > 1000 and status.duplicates > 100 and status.zero_stamps > 50
 
 
+def test_large_windowed_stream_with_jitter_and_resets_equals_the_loop(monkeypatch):
+    # Big blocks through the vectorised buffer: three channels whose delays jitter by more
+    # than the period (stamps arrive out of order across channels, some later than the
+    # window), shared stamps, duplicates, zero stamps, stamps beyond the tolerance, resets.
+    rng = np.random.default_rng(11)
+    count = 120_000
+    mati = 1_000_000
+    steps = rng.choice([250_000, 850_000, 1_200_000, 0], size=count, p=[0.9, 0.05, 0.03, 0.02])
+    stamps = 10**12 + np.cumsum(steps)
+    jumps = rng.random(count) < 0.0003
+    stamps -= np.cumsum(jumps) * 5 * 10**9  # the stamps and the receive clock jump back
+    recv = stamps + rng.integers(0, 900_000, count)
+    recv[rng.random(count) < 0.001] += 3 * mati  # stale
+    stamps[rng.random(count) < 0.001] = 0
+    chans = rng.integers(0, 3, count)
+    order = np.lexsort((np.arange(count), recv))  # received in receive-time order
+    order = order[np.argsort(np.cumsum(jumps)[order], kind='stable')]
+    stamps, chans, recv = stamps[order], chans[order], recv[order]
+    one_by_one = []
+    feed = batch_module.BatchPath._observe_each
+
+    def counted(self, stamps, *args):
+        one_by_one.append(stamps.size)
+        return feed(self, stamps, *args)
+
+    monkeypatch.setattr(batch_module.BatchPath, '_observe_each', counted)
+    for window in (300_000, 2_000_000):
+        one_by_one.clear()
+        scalar, batch = _pair(3, 3, mati_ns=mati, rr_order=(0, 1, 2), persistent_n=4,
+                              max_delay_ns=800_000, reorder_window_ns=window,
+                              reorder_capacity=40)
+        expected, _ = _loop(scalar, stamps, chans, recv)
+        got = batch.observe_many(stamps, chans, recv)
+        assert _event_fields(got) == _event_fields(expected)
+        _assert_same(scalar, batch, (int(stamps.max()),))
+        assert batch.flush() == scalar.flush()
+        _assert_same(scalar, batch, (int(stamps.max()),))
+        status = batch.status(int(stamps.max()))
+        assert status.resets > 10 and status.violations > 1000
+        assert status.order_errors > 1000 and status.stale_stamps > 50
+        assert status.delay_warnings > 1000 and status.duplicates > 100
+        # Jitter up to 0.9 ms: some stamps come later than 0.3 ms, none later than 2 ms.
+        assert status.late > 1000 if window < 900_000 else status.late == 0
+        assert sum(one_by_one) < count // 20  # the resets' short runs, not the stream
+
+
 def test_dense_resets_are_handled_and_exact():
     # Every other stamp jumps back: the vectorised blocks give way to observe() runs.
     count = 20_000

@@ -145,9 +145,11 @@ class BatchPath(WindowPath):
                 block = min(2 * block, _MAX_BLOCK)
                 run = _SCALAR_RUN
                 continue
-            # A time reset at `start`: observe() handles it and a short run after it; when
-            # resets come densely, that run grows so that blocks are not wasted on them.
-            run = min(2 * run, _MAX_SCALAR_RUN) if done < _FIRST_BLOCK else _SCALAR_RUN
+            # A time reset at `start` (or a message the reorder buffer's arrays cannot take):
+            # observe() handles it and a short run after it; when they come densely (the
+            # block stopped within fewer messages than that run), the run grows so that
+            # blocks are not wasted on them.
+            run = min(2 * run, _MAX_SCALAR_RUN) if done < run else _SCALAR_RUN
             stop = min(count, start + run)
             self._observe_each(stamps[start:stop], chans[start:stop], recv[start:stop], events,
                                None if used is None else used[start:stop])
