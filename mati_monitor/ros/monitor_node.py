@@ -427,7 +427,12 @@ class MatiMonitorNode(Node):
                 if at - loop.logged_at.get(kind, -_LOG_THROTTLE_NS) < _LOG_THROTTLE_NS:
                     continue
                 loop.logged_at[kind] = at
-            getattr(self.get_logger(), level)(text)
+            # One call site per severity: rclpy refuses a second severity from one site
+            # (ValueError, which would end the node).
+            if level == 'info':
+                self.get_logger().info(text)
+            else:
+                self.get_logger().warning(text)
 
     def _publish_now(self) -> None:
         self._last_immediate_ns = time.monotonic_ns()
