@@ -102,14 +102,16 @@ def test_analysis_counts_intervals_and_late_deliveries(tmp_path):
                            baseline_mati_s=0.1399, verified='exact', protocol='TOD',
                            config=SimpleNamespace(warn_ratio=0.8))
     final = LoopView('WARN', 'WARN', {'mati_s': repr(MATI_NS / 1e9), 'violations': '2',
-                                      'transmissions': '5'}, t0 + 1100 * ms, 0.0)
+                                      'transmissions': '4'}, t0 + 1100 * ms, 0.0)
     args = SimpleNamespace(protocol='TOD', seed=1, duration=8.0)
     result = analyse(out, plan, final, {'monitor': 0}, None, False, args)
     assert result.produced_violations == 1 and result.produced_violation_starts_ns == (
         t0 + 200 * ms,)
     assert result.late_deliveries == 1 and result.late_delivery_starts_ns == (t0 + 550 * ms,)
     assert result.expected_violations == 2 and result.match
-    assert result.compared_transmissions == 5 and result.compared_intervals == 4
+    # Measuring starts at the transmission that completes the set of nodes (node 1 at
+    # t0 + 200 ms): the first one is not compared, like the monitor does not count it.
+    assert result.compared_transmissions == 4 and result.compared_intervals == 3
     assert result.interval_max_s == pytest.approx(0.35)
     assert result.max_abs_x == pytest.approx(np.hypot(1.0, 0.5))
     assert json.loads((out / 'summary.json').read_text())['expected_violations'] == 2

@@ -16,6 +16,9 @@ Why the comparison is exact
   violation was published at once and is in the monitor's last status.
 - Only gaps whose deadline (previous stamp + MATI) had passed at the monitor's last status are
   compared (this matters only for a run cut short by Ctrl-C).
+- The monitor starts measuring at the transmission that completes the set of its channels
+  (every node has sent once; before, the loop is STALE): the transmissions before it are
+  not compared either.
 - Real time can still intervene on a very busy machine. A transmission the network published
   after its gap's deadline is a silence longer than the MATI in real time (the monitor must
   flag it, and the controller held the old value that long): it is counted as produced and
@@ -178,6 +181,17 @@ def _plant_stats(path: Path) -> dict:
         return {}
 
 
+def _measuring_start(nodes: np.ndarray) -> int:
+    """Index of the transmission at which every node has sent once (the monitor's start)."""
+    seen: set[int] = set()
+    wanted = set(nodes.tolist())
+    for index, node in enumerate(nodes.tolist()):
+        seen.add(node)
+        if seen == wanted:
+            return index
+    return 0
+
+
 def _opt(value) -> float | None:
     return None if value is None or not math.isfinite(value) else float(value)
 
@@ -185,7 +199,9 @@ def _opt(value) -> float | None:
 def analyse(out: Path, plan, final: LoopView | None, codes: dict, failure: str | None,
             interrupted: bool, args) -> DemoResult:
     """Compare the monitor's last status with the schedule; plot; write ``summary.json``."""
-    sched = _read_schedule(out / 'schedule.csv')
+    full = _read_schedule(out / 'schedule.csv')
+    start = _measuring_start(full['node'])
+    sched = {key: values[start:] for key, values in full.items()}
     stamps = sched['stamp_ns']
     intervals = np.diff(stamps)
     mati_ns = plan.mati_ns
@@ -225,7 +241,8 @@ def analyse(out: Path, plan, final: LoopView | None, codes: dict, failure: str |
         mati_ns=mati_ns, baseline_mati_s=plan.baseline_mati_s, k=plan.k,
         verified=plan.verified,
         monitor_mati_s=None if final is None else _opt(final.number('mati_s')),
-        produced_transmissions=int(stamps.size), produced_intervals=int(intervals.size),
+        produced_transmissions=int(full['stamp_ns'].size),
+        produced_intervals=max(int(full['stamp_ns'].size) - 1, 0),
         compared_intervals=int(compared.size),
         interval_max_s=float(compared.max()) / NS_PER_S if compared.size else None,
         interval_p99_s=float(np.percentile(compared, 99)) / NS_PER_S if compared.size else None,
