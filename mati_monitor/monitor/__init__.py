@@ -8,7 +8,8 @@
 - :mod:`~mati_monitor.monitor.core`: :class:`LoopMonitor` and its per-message path;
 - :mod:`~mati_monitor.monitor.report`: its status and snapshot;
 - :mod:`~mati_monitor.monitor.batch`: its vectorised path (``observe_many``), with
-  :mod:`~mati_monitor.monitor.arrays` (node sets of transmissions) and
+  :mod:`~mati_monitor.monitor.arrays` (transmissions and their checks over released
+  operations, written once for both vectorised paths) and
   :mod:`~mati_monitor.monitor.window` (the reorder buffer);
 - :mod:`~mati_monitor.monitor.text`: the status message;
 - :mod:`~mati_monitor.monitor.quantiles`: the interval statistics in bounded memory.

@@ -12,17 +12,9 @@ candidate event is then classified, counted and latched by the code that
 
 import numpy as np
 
-from mati_monitor.monitor.arrays import node_sets
-from mati_monitor.monitor.events import LEVELS, Event, LevelChange
-from mati_monitor.monitor.rules import (
-    jumps_back,
-    level_code,
-    out_of_order,
-    persistence_broken,
-    rr_turns,
-    silence_base,
-    stamp_fault,
-)
+from mati_monitor.monitor.arrays import latch_ends
+from mati_monitor.monitor.events import LEVELS, Event
+from mati_monitor.monitor.rules import jumps_back, level_code, silence_base, stamp_fault
 from mati_monitor.monitor.window import WindowPath
 
 __all__ = ['BatchPath']
@@ -374,167 +366,27 @@ class BatchPath(WindowPath):
                        delay: np.ndarray, events: list) -> None:
         """Vectorised :meth:`_release`, closing and level update of a block's messages.
 
-        The arrays select the candidate events; each is classified, counted and latched by
+        The transmissions and their candidates come from
+        :meth:`~mati_monitor.monitor.arrays.ReleaseChecks._released` over the messages (each
+        valid message an operation); each candidate is classified, counted and latched by
         the checks in order, exactly as :meth:`observe` does; the latch ends they leave are
         spread over the messages up to the next candidate, and
         :func:`~mati_monitor.monitor.rules.level_code` gives every level.
         """
-        channels = self._channels
-        at_fresh = np.flatnonzero(fresh)
-        total = at_fresh.size
-        every = total == stamps.size  # the usual case: no gathers
-        sent, senders = (stamps, chans) if every else (stamps[at_fresh], chans[at_fresh])
-        masks, open_mask, open_chans, number = node_sets(
-            [chan.slot for chan in channels], self._tx_mask, self._tx_chans, chans, fresh, shared,
-            senders)
-        # Closed transmissions: the open one (if any) and each new one but the last, each
-        # closed by the next new transmission.
-        had_open = bool(open_mask) and total > 0
-        if total:
-            closed_masks = np.concatenate(([open_mask], masks[:-1])) if had_open else masks[:-1]
-            closed_at = at_fresh if had_open else at_fresh[1:]
-        else:
-            closed_masks = closed_at = np.zeros(0, dtype=np.int64)
-        closures = closed_masks.size
-        open_stamp = self._last
-
-        def stamp_and_first(closed: int) -> tuple[int, int]:
-            """The stamp and the first channel of a closed transmission."""
-            if had_open and closed == 0:
-                return open_stamp, open_chans[0]
-            own = closed - had_open
-            return int(sent[own]), int(senders[own])
-
-        def channels_of(closed: int) -> list[int]:
-            """The channels that carried a closed transmission, in arrival order."""
-            if had_open and closed == 0:
-                return open_chans
-            own = closed - had_open
-            if number is None:
-                return [int(senders[own])]
-            return chans[(number == own) & (fresh | shared)].tolist()
-
-        # Round robin over the closed transmissions; the candidates are the broken ones and
-        # those of several nodes (checked by rr_turns in order).
-        rr_cand, rr_prev, rr_end = None, None, self._rr_pos
-        if self._rr is not None and closures:
-            single = (closed_masks & (closed_masks - 1)) == 0
-            pos = np.log2(closed_masks).astype(np.intp)  # exact for the single nodes
-            reached = pos.copy()
-            several = np.flatnonzero(~single).tolist()
-            for closed in several:
-                prev = self._rr_pos if not closed else int(reached[closed - 1])
-                reached[closed] = rr_turns(prev, int(closed_masks[closed]), self._rr_next)[3]
-            rr_prev = np.empty(closures, dtype=np.intp)
-            rr_prev[0] = -1 if self._rr_pos is None else self._rr_pos
-            rr_prev[1:] = reached[:-1]
-            broken, _ = out_of_order(pos, np.maximum(rr_prev, 0),
-                                     np.array(self._rr_next, dtype=np.intp))
-            rr_cand = (broken & (rr_prev >= 0) & single) | ~single
-            rr_end = int(reached[-1])
-        # Persistence counts over the closed transmissions: per node slot, the runs of
-        # transmissions without it between its own (the first from its count so far, the
-        # last one still open); a run of N or more breaks persistence N at its N-th.
-        since = self._since if self._since is not None or not total else [0] * len(self._nodes)
-        broke = []
-        if closures:
-            for slot in range(len(since) if len(since) > 1 else 0):  # one node: runs of 0
-                sent_at = np.flatnonzero(closed_masks & (1 << slot))
-                previous = np.concatenate(([-1 - since[slot]], sent_at))
-                runs = np.concatenate((sent_at, [closures])) - previous - 1
-                self._max_run = max(self._max_run, int(runs.max()))
-                since[slot] = int(runs[-1])
-                if self._pn is not None:
-                    # A run of N or more reaches N once, N transmissions after its start
-                    # (before this block: reported already).
-                    reaches = persistence_broken(np.minimum(runs, self._pn), self._pn)
-                    broke += [(start + self._pn, slot) for start in previous[reaches].tolist()
-                              if start + self._pn >= 0]
-            if self._sent_nodes != (1 << len(since)) - 1:
-                self._sent_nodes |= int(np.bitwise_or.reduce(closed_masks))
-            broke.sort()
-
-        # Intervals of the new transmissions.
-        last, last_ch = self._last, self._last_ch
-        before = np.empty(total, dtype=np.int64)
-        if total:
-            before[0] = sent[0] if last is None else last  # no interval yet: a 0 that counts not
-            before[1:] = sent[:-1]
-        intervals = sent - before
-        first = 0 if last is not None else 1  # index of the first real interval
-        candidate = intervals >= self._warn
-        if self._h_min is not None:
-            candidate |= intervals < self._h_min
-        if first and total:
-            candidate[0] = False
-        # Gaps already reported as silences: the transmission after each pending stamp.
-        closing = None
-        pending = self._gap_pending
-        floor = first
-        while pending:
-            at = int(np.searchsorted(before, pending[0]))
-            if at < floor or at >= total or before[at] != pending[0]:
-                break
-            if closing is None:
-                closing = np.zeros(total, dtype=bool)
-            closing[at] = True
-            pending.popleft()
-            floor = at + 1
-        if closing is not None:
-            candidate |= closing
+        rel = self._released(stamps, chans, fresh, shared)
+        at_fresh, total, sent = rel.at_fresh, rel.total, rel.sent
 
         # Every candidate message, in order, through the per-message checks.
-        flagged = np.zeros(stamps.size, dtype=bool)
-        flagged[at_fresh[candidate]] = True
-        if slow is not None:
-            flagged |= slow
-        if rr_cand is not None:
-            flagged[closed_at[rr_cand]] = True
-        broke_at = {}
-        for closed, slot in broke:
-            broke_at.setdefault(closed, []).append(slot)
-            flagged[closed_at[closed]] = True
-        error_start, warn_start = self._error_until, self._warn_until
-        found_at = np.flatnonzero(flagged).tolist()
-        found, error_ends, warn_ends = [], [], []
-        for at in found_at:
-            stamp = int(stamps[at])
-            chan = channels[int(chans[at])]
-            out = []
-            if slow is not None and slow[at]:
-                out = self._delay_events(stamp, int(delay[at]), chan.name, out)
-            if fresh[at]:
-                own = int(np.searchsorted(at_fresh, at))  # its number among the new
-                closed = own - 1 + had_open
-                if closed >= 0:
-                    closed_stamp, closed_first = stamp_and_first(closed)
-                    if rr_cand is not None and rr_cand[closed]:
-                        self._rr_pos = None if rr_prev[closed] < 0 else int(rr_prev[closed])
-                        out = self._rr_check(closed_stamp, int(closed_masks[closed]),
-                                             channels_of(closed), out)
-                    for slot in broke_at.get(closed, ()):
-                        out.append(self._persistence_event(
-                            closed_stamp, slot, channels[closed_first].name))
-                if own >= first:
-                    prev = channels[int(senders[own - 1]) if own else last_ch]
-                    interval = int(intervals[own])
-                    event = self._interval_event(
-                        stamp, int(before[own]), interval, chan.name, prev.name,
-                        closing is not None and bool(closing[own]))
-                    if event is not None:
-                        out.append(event)
-                    event = self._short_event(stamp, int(before[own]), interval, chan.name)
-                    if event is not None:
-                        out.append(event)
-            found.append(out)
-            error_ends.append(self._error_until)
-            warn_ends.append(self._warn_until)
-        self._rr_pos = rr_end
+        ops = np.flatnonzero(rel.flagged).tolist()
+        flagged = rel.flagged if slow is None else rel.flagged | slow
+        found_at = ops if slow is None else np.flatnonzero(flagged).tolist()
+        found, error_ends, warn_ends = self._candidate_events(
+            rel, found_at, ops, ops, slow, None, stamps, delay, chans)
 
         # The level after each message that can change it (a new transmission or a
         # candidate): the clock and the newest base as left by the transmissions up to it,
         # the latches as left by the candidates up to it.
-        base = silence_base(sent, recv if every else recv[at_fresh])
+        base = silence_base(sent, recv if total == stamps.size else recv[at_fresh])
         if total and self._clock <= base[0] and bool((base[1:] >= base[:-1]).all()):
             clocks = base  # the usual case: the clock follows the transmissions
         else:
@@ -549,49 +401,18 @@ class BatchPath(WindowPath):
             newest_base = np.concatenate(([old_base], base))[newest_no]
             clock = np.concatenate(([self._clock], clocks))[newest_no]
         if not active.size:
-            self._tx_mask, self._tx_chans = open_mask, open_chans
+            self._commit_transmissions(rel)
             return
-        if found_at:
-            marks = np.zeros(stamps.size, dtype=np.intp)
-            marks[found_at] = np.arange(1, len(found_at) + 1)
-            latest = np.maximum.accumulate(marks)[active]
-            error_until = np.array([error_start, *error_ends], dtype=np.int64)[latest]
-            warn_until = np.array([warn_start, *warn_ends], dtype=np.int64)[latest]
-        else:
-            error_until, warn_until = error_start, warn_start
+        error_until, warn_until = latch_ends(stamps.size, found_at, error_ends, warn_ends,
+                                             active)
         gap = 0 if clock is newest_base else clock - newest_base
         level = level_code(gap, clock, error_until, warn_until, self._mati, self._warn)
-        change = np.empty(active.size, dtype=bool)
-        change[0] = level[0] != int(self._level)
-        np.not_equal(level[1:], level[:-1], out=change[1:])
+        self._level_changes(level, clock, found_at, found,
+                            flagged[active] if found_at else None, active, events)
 
-        # Events in the order of observe(): a message's own events, then the level.
-        name = self.name
-        number_found, count = 0, len(found_at)
-        marked = change if not count else change | flagged[active]
-        for where in np.flatnonzero(marked).tolist():
-            at = int(active[where])
-            if number_found < count and found_at[number_found] == at:
-                events.extend(found[number_found])
-                number_found += 1
-            if change[where]:
-                events.append(LevelChange(name, LEVELS[int(level[where - 1]) if where
-                                                       else int(self._level)],
-                                          LEVELS[int(level[where])], int(clock[where])))
-
+        self._commit_transmissions(rel)
         if total:
-            self._transmissions += total
-            self._last = self._newest = int(sent[-1])
-            self._last_ch = self._newest_ch = int(senders[-1])
+            self._newest, self._newest_ch = self._last, self._last_ch
             self._newest_base = int(base[-1])
             self._clock = int(clocks[-1])
-            self._since = since
-            self._tx_mask = int(masks[-1])
-            self._tx_chans = channels_of(closures) if number is not None \
-                else [int(senders[-1])]
-            if total > first:
-                self._last_interval = int(intervals[-1])
-                self._intervals.update(intervals[first:] if first else intervals)
-        else:
-            self._tx_mask, self._tx_chans = open_mask, open_chans
         self._level = LEVELS[int(level[-1])]

@@ -19,8 +19,9 @@ might fail, see :meth:`WindowPath._window_limit`, and feeds that one to ``observ
   of equal stamps a transmission and the others joining it;
 - these releases and joins, in the order ``observe`` makes them, are the *operations* of the
   block; the transmissions, node sets, round-robin and persistence checks, intervals and
-  closed gaps are computed over them as the window-less path does over messages, and each
-  candidate is classified by the shared checks; the level after each message comes from the
+  closed gaps are computed over them by the same code as the window-less path's over
+  messages (:class:`~mati_monitor.monitor.arrays.ReleaseChecks`), and each candidate is
+  classified by the shared checks; the level after each message comes from the
   newest buffered stamp (the loop's clock follows arrivals, not releases) and the latches
   left by the candidates up to it.
 
@@ -33,21 +34,14 @@ from collections import deque
 
 import numpy as np
 
-from mati_monitor.monitor.arrays import node_sets
-from mati_monitor.monitor.events import LEVELS, LevelChange
-from mati_monitor.monitor.rules import (
-    NEVER,
-    level_code,
-    out_of_order,
-    persistence_broken,
-    rr_turns,
-    silence_base,
-)
+from mati_monitor.monitor.arrays import ReleaseChecks, latch_ends
+from mati_monitor.monitor.events import LEVELS
+from mati_monitor.monitor.rules import NEVER, level_code, silence_base
 
 __all__ = ['WindowPath']
 
 
-class WindowPath:
+class WindowPath(ReleaseChecks):
     """Mixin of :class:`~mati_monitor.monitor.LoopMonitor`: a block through the reorder buffer.
 
     It holds no state of its own; it reads and updates the monitor's slots.
@@ -90,7 +84,6 @@ class WindowPath:
                         events: list) -> None:
         """The reorder buffer, transmissions, checks and levels of a block's messages."""
         window = self._window
-        channels = self._channels
         at = np.flatnonzero(valid)
         size = at.size
         if not size:
@@ -165,156 +158,19 @@ class WindowPath:
         fresh[rel[op_stamp[rel] > prev_rel]] = True
         shared = ~fresh
 
-        # ---- transmissions over the operations (as the window-less block over messages)
-        at_fresh = np.flatnonzero(fresh)
-        total = at_fresh.size
-        sent, senders = op_stamp[at_fresh], op_chan[at_fresh]
-        masks, open_mask, open_chans, number = node_sets(
-            [chan.slot for chan in channels], self._tx_mask, self._tx_chans, op_chan, fresh,
-            shared, senders)
-        had_open = bool(open_mask) and total > 0
-        if total:
-            closed_masks = np.concatenate(([open_mask], masks[:-1])) if had_open else masks[:-1]
-            closed_at = at_fresh if had_open else at_fresh[1:]
-        else:
-            closed_masks = closed_at = np.zeros(0, dtype=np.int64)
-        closures = closed_masks.size
-        open_stamp = self._last
-
-        def stamp_and_first(closed: int) -> tuple[int, int]:
-            if had_open and closed == 0:
-                return open_stamp, open_chans[0]
-            own = closed - had_open
-            return int(sent[own]), int(senders[own])
-
-        def channels_of(closed: int) -> list[int]:
-            if had_open and closed == 0:
-                return open_chans
-            own = closed - had_open
-            if number is None:
-                return [int(senders[own])]
-            return op_chan[(number == own) & (fresh | shared)].tolist()
-
-        rr_cand, rr_prev, rr_end = None, None, self._rr_pos
-        if self._rr is not None and closures:
-            single = (closed_masks & (closed_masks - 1)) == 0
-            pos = np.log2(closed_masks).astype(np.intp)
-            reached = pos.copy()
-            for closed in np.flatnonzero(~single).tolist():
-                prev = self._rr_pos if not closed else int(reached[closed - 1])
-                reached[closed] = rr_turns(prev, int(closed_masks[closed]), self._rr_next)[3]
-            rr_prev = np.empty(closures, dtype=np.intp)
-            rr_prev[0] = -1 if self._rr_pos is None else self._rr_pos
-            rr_prev[1:] = reached[:-1]
-            broken, _ = out_of_order(pos, np.maximum(rr_prev, 0),
-                                     np.array(self._rr_next, dtype=np.intp))
-            rr_cand = (broken & (rr_prev >= 0) & single) | ~single
-            rr_end = int(reached[-1])
-        since = self._since if self._since is not None or not total else [0] * len(self._nodes)
-        broke = []
-        if closures:
-            for slot in range(len(since) if len(since) > 1 else 0):
-                sent_at = np.flatnonzero(closed_masks & (1 << slot))
-                previous = np.concatenate(([-1 - since[slot]], sent_at))
-                runs = np.concatenate((sent_at, [closures])) - previous - 1
-                self._max_run = max(self._max_run, int(runs.max()))
-                since[slot] = int(runs[-1])
-                if self._pn is not None:
-                    reaches = persistence_broken(np.minimum(runs, self._pn), self._pn)
-                    broke += [(start + self._pn, slot) for start in previous[reaches].tolist()
-                              if start + self._pn >= 0]
-            if self._sent_nodes != (1 << len(since)) - 1:
-                self._sent_nodes |= int(np.bitwise_or.reduce(closed_masks))
-            broke.sort()
-
-        last, last_ch = self._last, self._last_ch
-        before = np.empty(total, dtype=np.int64)
-        if total:
-            before[0] = sent[0] if last is None else last
-            before[1:] = sent[:-1]
-        intervals = sent - before
-        first = 0 if last is not None else 1
-        candidate = intervals >= self._warn
-        if self._h_min is not None:
-            candidate |= intervals < self._h_min
-        if first and total:
-            candidate[0] = False
-        closing = None
-        pending = self._gap_pending
-        floor = first
-        while pending:
-            # A silence is reported for the newest stamp, which may still be buffered:
-            # search from the first real interval on.
-            where = floor + int(np.searchsorted(before[floor:], pending[0]))
-            if where >= total or before[where] != pending[0]:
-                break
-            if closing is None:
-                closing = np.zeros(total, dtype=bool)
-            closing[where] = True
-            pending.popleft()
-            floor = where + 1
-        if closing is not None:
-            candidate |= closing
-
-        flagged = np.zeros(op_msg.size, dtype=bool)
-        flagged[at_fresh[candidate]] = True
-        if rr_cand is not None:
-            flagged[closed_at[rr_cand]] = True
-        broke_at = {}
-        for closed, slot in broke:
-            broke_at.setdefault(closed, []).append(slot)
-            flagged[closed_at[closed]] = True
-
-        # ---- candidates, message by message: its delay events, then its operations
+        # ---- transmissions over the operations (as the window-less block over messages),
+        # then the candidates message by message: its delay events, then its operations
+        txs = self._released(op_stamp, op_chan, fresh, shared)
         slow_v = None if slow is None else slow[at]
-        op_flag = np.flatnonzero(flagged)
+        op_flag = np.flatnonzero(txs.flagged)
         msg_flag = np.zeros(size, dtype=bool)
         msg_flag[op_msg[op_flag]] = True
         if slow_v is not None:
             msg_flag |= slow_v
         found_at = np.flatnonzero(msg_flag).tolist()
-        op_flag = op_flag.tolist()
-        op_msg_flag = op_msg[op_flag].tolist()
-        error_start, warn_start = self._error_until, self._warn_until
-        found, error_ends, warn_ends = [], [], []
-        next_op = 0
-        for msg in found_at:
-            out = []
-            if slow_v is not None and slow_v[msg]:
-                where = int(at[msg])
-                out = self._delay_events(int(stamps[where]), int(delay[where]),
-                                         channels[int(c[msg])].name, out)
-            while next_op < len(op_flag) and op_msg_flag[next_op] == msg:
-                op = op_flag[next_op]
-                next_op += 1
-                own = int(np.searchsorted(at_fresh, op))
-                stamp = int(op_stamp[op])
-                chan = channels[int(op_chan[op])]
-                closed = own - 1 + had_open
-                if closed >= 0:
-                    closed_stamp, closed_first = stamp_and_first(closed)
-                    if rr_cand is not None and rr_cand[closed]:
-                        self._rr_pos = None if rr_prev[closed] < 0 else int(rr_prev[closed])
-                        out = self._rr_check(closed_stamp, int(closed_masks[closed]),
-                                             channels_of(closed), out)
-                    for slot in broke_at.get(closed, ()):
-                        out.append(self._persistence_event(
-                            closed_stamp, slot, channels[closed_first].name))
-                if own >= first:
-                    prev = channels[int(senders[own - 1]) if own else last_ch]
-                    interval = int(intervals[own])
-                    event = self._interval_event(
-                        stamp, int(before[own]), interval, chan.name, prev.name,
-                        closing is not None and bool(closing[own]))
-                    if event is not None:
-                        out.append(event)
-                    event = self._short_event(stamp, int(before[own]), interval, chan.name)
-                    if event is not None:
-                        out.append(event)
-            found.append(out)
-            error_ends.append(self._error_until)
-            warn_ends.append(self._warn_until)
-        self._rr_pos = rr_end
+        found, error_ends, warn_ends = self._candidate_events(
+            txs, found_at, op_flag.tolist(), op_msg[op_flag].tolist(), slow_v, at, stamps,
+            delay, chans)
 
         # ---- levels after each valid message: the newest buffered stamp and the clock
         # follow the arrivals; the latches the candidates up to it.
@@ -330,45 +186,14 @@ class WindowPath:
         newest_base = np.where(latest >= 0, base[np.maximum(latest, 0)], base0)
         clock = np.maximum(np.maximum.accumulate(np.where(push, newest_base, NEVER)),
                            self._clock)
-        if found_at:
-            flags = np.zeros(size, dtype=np.intp)
-            flags[found_at] = np.arange(1, len(found_at) + 1)
-            upto = np.maximum.accumulate(flags)
-            error_until = np.array([error_start, *error_ends], dtype=np.int64)[upto]
-            warn_until = np.array([warn_start, *warn_ends], dtype=np.int64)[upto]
-        else:
-            error_until, warn_until = error_start, warn_start
+        error_until, warn_until = latch_ends(size, found_at, error_ends, warn_ends, None)
         level = level_code(clock - newest_base, clock, error_until, warn_until, self._mati,
                            self._warn)
-        change = np.empty(size, dtype=bool)
-        change[0] = level[0] != int(self._level)
-        np.not_equal(level[1:], level[:-1], out=change[1:])
-        name = self.name
-        number_found, count = 0, len(found_at)
-        marked = change if not count else change | msg_flag
-        for where in np.flatnonzero(marked).tolist():
-            if number_found < count and found_at[number_found] == where:
-                events.extend(found[number_found])
-                number_found += 1
-            if change[where]:
-                events.append(LevelChange(name, LEVELS[int(level[where - 1]) if where
-                                                       else int(self._level)],
-                                          LEVELS[int(level[where])], int(clock[where])))
+        self._level_changes(level, clock, found_at, found, msg_flag if found_at else None,
+                            None, events)
 
         # ---- the state observe() leaves
-        if total:
-            self._transmissions += total
-            self._last = int(sent[-1])
-            self._last_ch = int(senders[-1])
-            self._since = since
-            self._tx_mask = int(masks[-1])
-            self._tx_chans = channels_of(closures) if number is not None \
-                else [int(senders[-1])]
-            if total > first:
-                self._last_interval = int(intervals[-1])
-                self._intervals.update(intervals[first:] if first else intervals)
-        else:
-            self._tx_mask, self._tx_chans = open_mask, open_chans
+        self._commit_transmissions(txs)
         if newmax.any():
             top_at = int(latest[-1])
             self._newest = int(s[top_at])
