@@ -233,6 +233,10 @@ class LoopReplay:
             'warn_s': seconds(status.warn_ns),
             'method': self.plan.method,
             'verified': self.plan.verified,
+            # What the discrete certificate (issue 11) adds to the check: shorter intervals
+            # and longer delays latch WARN (null where the certificate has none).
+            'h_min_s': self.plan.h_min_s,
+            'mad_s': self.plan.mad_s,
             'delta': self.plan.delta,
             'stamp': self.stamp,
             'messages': self.messages,

@@ -292,6 +292,9 @@ def test_replay_latches_warn_on_an_interval_below_h_min(tmp_path, capsys):
     code, doc, err = _json(capsys, _bag(tmp_path / 'short.mcap', messages), '--config', config)
     (loop,) = doc['loops']
     assert loop['method'] == 'discrete' and loop['violations'] == []
+    # The JSON says which h_min it checked (the plan's, a whole ns rounded up) and no MAD.
+    assert loop['h_min_s'] is not None and 0.005 < loop['h_min_s'] < 0.1
+    assert loop['mad_s'] is None
     assert loop['short_intervals'] == 1 and loop['warnings'] >= 1
     assert loop['order_errors'] == 0
     assert code == 1 and doc['verdict']['exit_code'] == 1        # a broken assumption
@@ -313,6 +316,7 @@ def test_replay_checks_delays_against_the_mad(tmp_path, capsys):
     (loop,) = doc['loops']
     assert loop['method'] == 'discrete' and loop['violations'] == []
     assert loop['delay_warnings'] == 1 and loop['short_intervals'] == 0
+    assert loop['mad_s'] == 0.2
     assert loop['max_delay_s'] == pytest.approx(0.25)
     assert code == 1
 
