@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 from mati_monitor.monitor import LoopStatus
 from mati_monitor.plan import LoopPlan, mati_for_observed_n
-from mati_monitor.units import NS_PER_S
+from mati_monitor.units import NS_PER_S, ns_ceil, ns_floor
 
 __all__ = ['StatusReport', 'status_report', 'status_notes', 'interval_values',
            'INTERVAL_LAYOUT', 'STATUS_PREFIX', 'MISSING', 'seconds_up', 'seconds_down',
@@ -75,7 +75,7 @@ def _mati_text(mati_s: float | None) -> str:
     # Through integer ns, rounded down (as the monitor checks it), then down to the us.
     if mati_s is None or not math.isfinite(mati_s) or mati_s <= 0:
         return MISSING
-    return seconds_down(math.floor(mati_s * NS_PER_S))
+    return seconds_down(ns_floor(mati_s))
 
 
 def ratio_text(value: float | None) -> str:
@@ -144,7 +144,7 @@ def status_report(status: LoopStatus, plan: LoopPlan, note: str | None = None,
         ('baseline_mati_s', _mati_text(plan.baseline_mati_s)),
         # h_min is a lower bound of the certified intervals: shown rounded up.
         ('h_min_s', MISSING if plan.h_min_s is None
-         else seconds_up(math.ceil(plan.h_min_s * NS_PER_S))),
+         else seconds_up(ns_ceil(plan.h_min_s))),
         ('mad_s', _mati_text(plan.mad_s)),
         ('started', 'true' if status.started else 'false'),
         ('duplicates', str(status.duplicates)),

@@ -15,7 +15,6 @@ method, cached like the loop's own certificate), so that the monitor can state t
 certified for the persistence it actually observes (:func:`mati_for_observed_n`).
 """
 
-import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from fractions import Fraction
@@ -26,7 +25,7 @@ from mati_monitor.certify.model import Model, with_protocol
 from mati_monitor.certify.protocol import persistent
 from mati_monitor.errors import CertificationError, ConfigError
 from mati_monitor.loops import LoopConfig, check_nodes
-from mati_monitor.units import NS_PER_S
+from mati_monitor.units import NS_PER_S, ns_ceil, ns_floor
 
 __all__ = ['LoopPlan', 'plan_loop', 'mati_to_ns', 'mati_for_observed_n', 'PERSISTENCE_SPAN',
            'h_min_to_plan', 'mad_to_plan']
@@ -149,9 +148,8 @@ def mati_to_ns(mati_s: float, strict: bool = False) -> int:
     With ``strict`` (sampled data, eq. ``eq_bound_sd``) the result is strictly below the
     bound, so that an interval equal to the returned value is still certified.
     """
-    exact = mati_s * NS_PER_S
-    ns = math.floor(exact)
-    if strict and ns >= exact:
+    ns = ns_floor(mati_s)
+    if strict and ns == Fraction(mati_s) * NS_PER_S:
         ns -= 1
     if ns <= 0:
         raise ConfigError(f'MATI {mati_s!r} s is below one nanosecond')
@@ -250,7 +248,7 @@ def h_min_to_plan(h_min_s: float) -> float | None:
     """
     if not h_min_s > 0.0:
         return None
-    return math.ceil(Fraction(h_min_s) * NS_PER_S) / NS_PER_S
+    return ns_ceil(h_min_s) / NS_PER_S
 
 
 def mad_to_plan(mad_s: float) -> float | None:
@@ -262,7 +260,7 @@ def mad_to_plan(mad_s: float) -> float | None:
     """
     if not mad_s > 0.0:
         return None
-    return math.floor(Fraction(mad_s) * NS_PER_S) / NS_PER_S
+    return ns_floor(mad_s) / NS_PER_S
 
 
 def _log_plan(log, loop, model, plan, paper, discrete) -> None:

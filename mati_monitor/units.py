@@ -6,9 +6,10 @@ and a report.
 
 import math
 import time
+from fractions import Fraction
 
-__all__ = ['NS_PER_S', 'seconds', 'format_seconds', 'format_fixed', 'format_stamp',
-           'format_stamp_exact', 'format_interval_exact']
+__all__ = ['NS_PER_S', 'seconds', 'ns_floor', 'ns_ceil', 'format_seconds', 'format_fixed',
+           'format_stamp', 'format_stamp_exact', 'format_interval_exact']
 
 NS_PER_S = 1_000_000_000
 
@@ -19,6 +20,17 @@ _EPOCH_LIKE_NS = 1_000_000_000 * NS_PER_S
 def seconds(ns: int | float | None) -> float | None:
     """Return ``ns`` in seconds (None stays None)."""
     return None if ns is None else ns / NS_PER_S
+
+
+def ns_floor(value_s: float) -> int:
+    """Whole ns at or below ``value_s`` seconds, exactly (``value_s * 1e9`` in floats may
+    round up past an integer: a certified upper bound must never grow)."""
+    return math.floor(Fraction(value_s) * NS_PER_S)
+
+
+def ns_ceil(value_s: float) -> int:
+    """Whole ns at or above ``value_s`` seconds, exactly (for certified lower bounds)."""
+    return math.ceil(Fraction(value_s) * NS_PER_S)
 
 
 def format_seconds(ns: int | float | None, digits: int = 4, missing: str = '-') -> str:
