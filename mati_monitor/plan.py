@@ -15,9 +15,9 @@ method, cached like the loop's own certificate), so that the monitor can state t
 certified for the persistence it actually observes (:func:`mati_for_observed_n`).
 """
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
-from fractions import Fraction
 
 from mati_monitor.certify import Verified, load_model, load_or_certify, require
 from mati_monitor.certify.display import format_down, format_up
@@ -148,8 +148,9 @@ def mati_to_ns(mati_s: float, strict: bool = False) -> int:
     With ``strict`` (sampled data, eq. ``eq_bound_sd``) the result is strictly below the
     bound, so that an interval equal to the returned value is still certified.
     """
-    ns = ns_floor(mati_s)
-    if strict and ns == Fraction(mati_s) * NS_PER_S:
+    exact = mati_s * NS_PER_S
+    ns = math.floor(exact)
+    if strict and ns >= exact:
         ns -= 1
     if ns <= 0:
         raise ConfigError(f'MATI {mati_s!r} s is below one nanosecond')
