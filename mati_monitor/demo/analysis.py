@@ -210,6 +210,10 @@ def analyse(out: Path, plan, final: LoopView | None, codes: dict, failure: str |
     # deadline had passed (the status counts a silence in progress).
     judged = stamps[:-1] + mati_ns < cut
     closed = stamps[1:] <= cut
+    if final is not None:
+        # The monitor's own count says which transmissions it had released: with a reorder
+        # window, one stamped before the status may still be held, its interval not counted.
+        closed &= np.arange(closed.size) < max(final.count('transmissions') - 1, 0)
     compared = intervals[closed]
     over = intervals > mati_ns
     produced = int(np.count_nonzero(over & judged))
