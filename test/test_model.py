@@ -233,7 +233,7 @@ def test_unstable_loop_names_the_closed_loop_not_the_plant():
 
 
 def test_flat_B_is_the_column_it_must_be():
-    # Documented leniency (README): B: [0, 1, 0, 0] for a 4-state plant is the 4 x 1 column.
+    # Documented leniency (docs/certify.md): B: [0, 1, 0, 0] for 4 states is the 4 x 1 column.
     column = _sd_four_outputs(nodes=1)
     flat = _sd_four_outputs(nodes=1)
     flat['plant']['B'] = [1, 0, 1, 0]

@@ -1,6 +1,6 @@
 """Protocol constants: persistent N (issue 10 §1, NOTES §1.6), names, rounding of lambda.
 
-The W inequalities of the persistent-N derivation (README, "Persistent N") are checked in
+The W inequalities of the persistent-N derivation (docs/theory.md, "Persistent N") are checked in
 exact rational arithmetic on random valid schedules, so no tolerance enters.
 """
 
@@ -101,7 +101,7 @@ def test_persistent_errors(spec, message):
 
 
 def test_names_are_case_insensitive():
-    # Documented leniency (README, model file): rr, Rr, round-robin, tod, sd are accepted.
+    # Documented leniency (docs/certify.md, model file): rr, Rr, round-robin, tod, sd are accepted.
     assert make_protocol('rr', 2).name == 'RR'
     assert make_protocol('round_robin', 3).name == 'RR'
     assert make_protocol('tod', 2).name == 'TOD'

@@ -172,8 +172,8 @@ def test_the_exit_code_table_is_in_the_help():
            'error' in text
     assert '2 bad input:' in text
     assert '--end-of-bag {silence,ignore}' in text and '--loop NAME' in text
-    readme = ' '.join((REPO / 'README.md').read_text(encoding='utf-8').split())
-    assert '| 1 | NOT OK:' in readme and '--end-of-bag' in readme
+    doc = ' '.join((REPO / 'docs' / 'replay.md').read_text(encoding='utf-8').split())
+    assert '| 1 | NOT OK:' in doc and '--end-of-bag' in doc  # moved there from the README
 
 
 # ---------------------------------------------------------------- delays (B)
