@@ -17,9 +17,9 @@ from pathlib import Path
 import cvxpy as cp
 import numpy as np
 
-from mati_monitor.certify.engine import certify
-from mati_monitor.certify.lmi import LmiProgram
-from mati_monitor.certify.model import load_model
+from mati_monitor.certify._engine import certify
+from mati_monitor.certify._lmi import LmiProgram
+from mati_monitor.certify._model import load_model
 
 MODEL = Path(__file__).resolve().parents[1] / 'config' / 'example2_tod.yaml'
 

@@ -21,8 +21,8 @@ os.environ.setdefault('OPENBLAS_NUM_THREADS', '1')
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from mati_monitor.certify.discrete import certify_discrete  # noqa: E402
-from mati_monitor.certify.model import load_model  # noqa: E402
+from mati_monitor.certify._model import load_model  # noqa: E402
+from mati_monitor.certify.discrete._problem import certify_discrete  # noqa: E402
 
 CASES = (
     ('example2_sd', (0.0,), None, None),

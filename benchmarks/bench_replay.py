@@ -39,8 +39,8 @@ import numpy as np
 
 from mati_monitor.bag import BagWriter, open_bag
 from mati_monitor.cli.main import main as mati_main
-from mati_monitor.loops import load_loops, monitor_for
-from mati_monitor.plan import plan_loop
+from mati_monitor.loops import load_loops
+from mati_monitor.plan import monitor_for, plan_loop
 
 TOPICS = ('/bench/x1', '/bench/x2')
 MSG_TYPE = 'std_msgs/msg/Header'
@@ -205,7 +205,7 @@ def main(argv: list[str] | None = None) -> int:
         plan = plan_loop(loop_cfg)
 
         def analyse():
-            monitor = monitor_for(loop_cfg, plan.mati_ns, plan.protocol)
+            monitor = monitor_for(plan)
             events = monitor.observe_many(arrivals.stamp_ns, arrivals.topic_index,
                                           arrivals.log_time_ns) + monitor.flush()
             return monitor.status(monitor.newest_ns), events
@@ -214,7 +214,7 @@ def main(argv: list[str] | None = None) -> int:
         assert status.violations == planned_violations
 
         subset = min(args.scalar, count)
-        monitor = monitor_for(loop_cfg, plan.mati_ns, plan.protocol)
+        monitor = monitor_for(plan)
         observe = monitor.observe
         triples = list(zip(arrivals.stamp_ns[:subset].tolist(),
                            arrivals.topic_index[:subset].tolist(),

@@ -16,10 +16,10 @@ from pathlib import Path
 
 import yaml
 
-from mati_monitor.certify.polynomial_loop import parse_polynomial_section
-from mati_monitor.certify.protocol import make_protocol
-from mati_monitor.certify.search import search_k
-from mati_monitor.certify.sos import SosProgram
+from mati_monitor.certify._polynomial_loop import parse_polynomial_section
+from mati_monitor.certify._protocol import make_protocol
+from mati_monitor.certify._search import search_k
+from mati_monitor.certify.sos._program import SosProgram
 
 MODEL = Path(__file__).resolve().parents[1] / 'config' / 'example1.yaml'
 DELTA = 0.1

@@ -22,8 +22,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 
 from mati_monitor.monitor import LoopStatus
-from mati_monitor.plan import LoopPlan, mati_for_observed_n
-from mati_monitor.units import NS_PER_S, ns_ceil, ns_floor
+from mati_monitor.plan import LoopPlan
+from mati_monitor.units import NS_PER_S, ns_floor
 
 __all__ = ['StatusReport', 'status_report', 'status_notes', 'interval_values',
            'INTERVAL_LAYOUT', 'STATUS_PREFIX', 'MISSING', 'seconds_up', 'seconds_down',
@@ -132,7 +132,7 @@ def status_report(status: LoopStatus, plan: LoopPlan, note: str | None = None,
         ('since_last_s', seconds_up(status.since_last_ns)),
         ('worst_ratio', ratio_text(status.worst_ratio)),
         ('observed_N', _count(observed_n)),
-        ('mati_observed_s', _mati_text(mati_for_observed_n(plan, observed_n))),
+        ('mati_observed_s', seconds_down(status.mati_observed_ns)),
         ('protocol_checked', 'true' if plan.protocol_checked else 'false'),
         ('last_delay_s', seconds_up(status.last_delay_ns)),
         ('max_delay_s', seconds_up(status.max_delay_ns)),
@@ -140,12 +140,11 @@ def status_report(status: LoopStatus, plan: LoopPlan, note: str | None = None,
         ('delta', ratio_text(plan.delta)),
         ('method', plan.method),
         ('verified', str(plan.verified)),
-        ('protocol', plan.protocol or MISSING),
+        ('protocol', plan.protocol_name or MISSING),
         ('baseline_mati_s', _mati_text(plan.baseline_mati_s)),
         # h_min is a lower bound of the certified intervals: shown rounded up.
-        ('h_min_s', MISSING if plan.h_min_s is None
-         else seconds_up(ns_ceil(plan.h_min_s))),
-        ('mad_s', _mati_text(plan.mad_s)),
+        ('h_min_s', seconds_up(plan.h_min_ns)),
+        ('mad_s', seconds_down(plan.mad_ns)),
         ('started', 'true' if status.started else 'false'),
         ('duplicates', str(status.duplicates)),
         ('late', str(status.late)),

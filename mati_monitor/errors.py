@@ -8,7 +8,7 @@ matching built-in so that callers may catch ``ValueError`` or ``OSError`` as usu
 import math
 
 __all__ = [
-    'shown', 'finite_number',
+    'shown', 'finite_number', 'kind_of', 'mapping',
     'EXIT_OK', 'EXIT_VIOLATIONS', 'EXIT_USAGE', 'EXIT_INTERRUPTED',
     'MatiError', 'ModelError', 'ExpressionError', 'ConfigError', 'CertificationError',
     'VerificationError', 'BagError', 'BagNotFoundError', 'UnreadableBagError', 'TruncatedBagError',
@@ -44,6 +44,25 @@ def finite_number(value) -> float | None:
     except OverflowError:  # an int beyond the float range
         return None
     return number if math.isfinite(number) else None
+
+
+def kind_of(value) -> str:
+    """What a user's value is, for a message: ``'nothing'`` for None, else its type name."""
+    return 'nothing' if value is None else type(value).__name__
+
+
+def mapping(value, where: str, allowed: set[str], error: type) -> dict:
+    """``value`` when it is a mapping with keys from ``allowed``; else ``error`` (one line).
+
+    The one check of a YAML section's shape, for model files and loop configs alike.
+    """
+    if not isinstance(value, dict):
+        raise error(f'{where}: expected a mapping, found {kind_of(value)}')
+    unknown = sorted(str(key) for key in value if key not in allowed)
+    if unknown:
+        raise error(f'{where}: unknown key(s) {", ".join(unknown)} '
+                    f'(expected {", ".join(sorted(allowed))})')
+    return value
 
 
 class MatiError(Exception):

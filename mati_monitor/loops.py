@@ -23,22 +23,27 @@ and the field, e.g. ``loops.yaml: loop 'example2': channels[1].topic: ...``.
 import math
 import re
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass, replace
+from decimal import Decimal
 from pathlib import Path
 from typing import Any, Literal
 
-from mati_monitor.errors import ConfigError
-from mati_monitor.monitor import ChannelSpec, LoopMonitor, MonitorSettings
+from mati_monitor.errors import ConfigError, kind_of, mapping
 from mati_monitor.units import NS_PER_S
 from mati_monitor.yamlfile import read_yaml
 
-__all__ = ['ChannelConfig', 'LoopConfig', 'load_loops', 'parse_loops', 'monitor_for',
-           'check_nodes', 'select_loops', 'resolve_topics', 'root_topic_name', 'STAMP_SOURCES',
-           'is_valid_topic_name', 'is_valid_msg_type']
+__all__ = ['ChannelConfig', 'LoopConfig', 'load_loops', 'parse_loops', 'check_nodes',
+           'select_loops', 'resolve_topics', 'root_topic_name', 'STAMP_SOURCES',
+           'is_valid_topic_name', 'is_valid_msg_type', 'decimal_ns']
 
 #: Where a channel's transmission time comes from: the message's ``std_msgs/Header`` stamp, or
 #: the time the monitor received it.
 STAMP_SOURCES = ('header', 'receive')
+
+#: Longest duration a loop config accepts (seconds, about 11.6 days): times are int64 ns
+#: inside, and a stamp plus any duration must stay far from their limit.
+MAX_DURATION_S = 1e6
+_DEFAULT_WINDOW_NS = 2_000_000
 
 _TOP_KEYS = {'loops'}
 _LOOP_KEYS = {'name', 'model', 'delta', 'mati', 'warn_ratio', 'reorder_window', 'rr_order',
@@ -91,40 +96,84 @@ class LoopConfig:
         Model file (resolved against the config file's directory), None with a fixed MATI.
     delta : float or None
         Which certified delta to use; None means the model's first.
-    mati_s : float or None
-        Fixed MATI in seconds; when given, no certification is needed.
+    mati_ns : int or None
+        Fixed MATI in ns (the decimal of the file, exactly: :func:`decimal_ns`); when given,
+        no certification is needed.
     warn_ratio : float
         In (0, 1]; intervals ``>= warn_ratio * MATI`` are warnings.
     channels : tuple of ChannelConfig
         The loop's topics, at least one, topics unique.
-    reorder_window_s : float
-        Seconds an arrival may be held to merge stamps across channels (>= 0).
+    reorder_window_ns : int
+        How long (ns) an arrival may be held to merge stamps across channels (>= 0).
     rr_order : tuple of int or None
         For a round-robin loop, the cyclic order in which the nodes send (each node once);
         None means ascending node index.
-    max_delay_s : float or None
+    max_delay_ns : int or None
         A transmission delay (receive time minus header stamp) above this latches WARN; None
         (default) only reports the delays. The certificate assumes no delay at all.
-    stamp_tolerance_s : float or None
+    stamp_tolerance_ns : int or None
         A header stamp further than this ahead of or behind its receive time is a bad stamp
         (counted, not used); None (default) means the loop's MATI.
+
+    The durations are also readable in seconds (``mati_s``, ``reorder_window_s``,
+    ``max_delay_s``, ``stamp_tolerance_s``), for display.
     """
 
     name: str
     model_path: Path | None
     delta: float | None
-    mati_s: float | None
+    mati_ns: int | None
     warn_ratio: float
     channels: tuple[ChannelConfig, ...]
-    reorder_window_s: float = 0.002
+    reorder_window_ns: int = 2_000_000
     rr_order: tuple[int, ...] | None = None
-    max_delay_s: float | None = None
-    stamp_tolerance_s: float | None = None
+    max_delay_ns: int | None = None
+    stamp_tolerance_ns: int | None = None
 
     @property
     def nodes(self) -> tuple[int, ...]:
         """The distinct node indices of the channels, sorted."""
         return tuple(sorted({chan.node for chan in self.channels}))
+
+    @property
+    def stamp(self) -> str:
+        """The loop's one stamp source, ``'header'`` or ``'receive'`` (checked on parsing)."""
+        return self.channels[0].stamp
+
+    @property
+    def mati_s(self) -> float | None:
+        """``mati_ns`` in seconds."""
+        return _seconds(self.mati_ns)
+
+    @property
+    def reorder_window_s(self) -> float:
+        """``reorder_window_ns`` in seconds."""
+        return self.reorder_window_ns / NS_PER_S
+
+    @property
+    def max_delay_s(self) -> float | None:
+        """``max_delay_ns`` in seconds."""
+        return _seconds(self.max_delay_ns)
+
+    @property
+    def stamp_tolerance_s(self) -> float | None:
+        """``stamp_tolerance_ns`` in seconds."""
+        return _seconds(self.stamp_tolerance_ns)
+
+
+def _seconds(ns: int | None) -> float | None:
+    return None if ns is None else ns / NS_PER_S
+
+
+def decimal_ns(value_s: int | float) -> int:
+    """A duration the user wrote in seconds, as whole ns, exactly (rounded down).
+
+    A float from the YAML file stands for the decimal the user wrote: its shortest
+    ``repr`` (``0.3``), which Python guarantees to read back as the same float. So
+    ``mati: 0.3`` is 300 000 000 ns, not the 299 999 999 of ``floor(0.3 * 1e9)``.
+    """
+    number = Decimal(value_s) if isinstance(value_s, int) else Decimal(repr(float(value_s)))
+    return math.floor(number * NS_PER_S)
 
 
 def is_valid_topic_name(name: str) -> bool:
@@ -146,17 +195,23 @@ def _number(value: Any, where: str) -> float:
 
 
 def _mapping(value: Any, where: str, allowed: set[str]) -> dict:
-    if not isinstance(value, dict):
-        raise ConfigError(f'{where}: expected a mapping, found {_kind(value)}')
-    unknown = sorted(str(key) for key in value if key not in allowed)
-    if unknown:
-        raise ConfigError(f'{where}: unknown key(s) {", ".join(unknown)} '
-                          f'(expected {", ".join(sorted(allowed))})')
-    return value
+    return mapping(value, where, allowed, ConfigError)
 
 
-def _kind(value: Any) -> str:
-    return 'nothing' if value is None else type(value).__name__
+def _duration(data: dict, key: str, where: str, positive: bool) -> int | None:
+    """A duration key of a loop in whole ns (:func:`decimal_ns`), None when absent or null."""
+    value = data.get(key)
+    if value is None:
+        return None
+    number = _number(value, f'{where}: {key}')
+    if number < 0.0 or (positive and number == 0.0) or number > MAX_DURATION_S:
+        bound = '> 0' if positive else '>= 0'
+        raise ConfigError(f'{where}: {key} must be {bound} and at most {MAX_DURATION_S:g} '
+                          f'seconds, found {value!r}')
+    ns = decimal_ns(value)
+    if positive and ns == 0:
+        raise ConfigError(f'{where}: {key} must be at least one nanosecond, found {value!r}')
+    return ns
 
 
 def _channel(data: Any, where: str) -> ChannelConfig:
@@ -193,11 +248,7 @@ def _loop(data: Any, index: int, source: str, base: Path | None) -> LoopConfig:
         raise ConfigError(f'{where}: name must be letters, digits, _ . - (starting with a '
                           f'letter or digit), found {name!r}')
 
-    mati_s = data.get('mati')
-    if mati_s is not None:
-        mati_s = _number(mati_s, f'{where}: mati')
-        if mati_s <= 0.0:
-            raise ConfigError(f'{where}: mati must be > 0 seconds, found {data["mati"]!r}')
+    mati_ns = _duration(data, 'mati', where, positive=True)
     model = data.get('model')
     model_path = None
     if model is not None:
@@ -208,7 +259,7 @@ def _loop(data: Any, index: int, source: str, base: Path | None) -> LoopConfig:
             model_path = base / model_path
         if not model_path.is_file():
             raise ConfigError(f'{where}: model file not found: {model_path}')
-    if model_path is None and mati_s is None:
+    if model_path is None and mati_ns is None:
         raise ConfigError(f'{where}: neither model nor mati is given (one of them is needed)')
     delta = data.get('delta')
     if delta is not None:
@@ -222,24 +273,15 @@ def _loop(data: Any, index: int, source: str, base: Path | None) -> LoopConfig:
     warn_ratio = _number(data.get('warn_ratio', 0.8), f'{where}: warn_ratio')
     if not 0.0 < warn_ratio <= 1.0:
         raise ConfigError(f'{where}: warn_ratio must be in (0, 1], found {data["warn_ratio"]!r}')
-    window = _number(data.get('reorder_window', 0.002), f'{where}: reorder_window')
-    if window < 0.0:
-        raise ConfigError(f'{where}: reorder_window must be >= 0 seconds, found {window!r}')
-    limits = {}
-    for key in ('max_delay_s', 'stamp_tolerance_s'):
-        value = data.get(key)
-        if value is not None:
-            value = _number(value, f'{where}: {key}')
-            if value <= 0.0:
-                raise ConfigError(f'{where}: {key} must be > 0 seconds (or null), found '
-                                  f'{data[key]!r}')
-        limits[key] = value
+    window = _duration(data, 'reorder_window', where, positive=False)
+    limits = {f'{key[:-2]}_ns': _duration(data, key, where, positive=True)
+              for key in ('max_delay_s', 'stamp_tolerance_s')}
 
     if 'channels' not in data:
         raise ConfigError(f'{where}: channels is missing')
     raw = data['channels']
     if not isinstance(raw, list) or not raw:
-        raise ConfigError(f'{where}: channels must be a non-empty list, found {_kind(raw)}')
+        raise ConfigError(f'{where}: channels must be a non-empty list, found {kind_of(raw)}')
     channels = tuple(_channel(item, f'{where}: channels[{i}]') for i, item in enumerate(raw))
     seen = set()
     for i, chan in enumerate(channels):
@@ -255,8 +297,13 @@ def _loop(data: Any, index: int, source: str, base: Path | None) -> LoopConfig:
             raise ConfigError(f'{where}: rr_order must list each node of the channels '
                               f'{nodes} once, found {rr_order!r}')
         rr_order = tuple(rr_order)
-    return LoopConfig(name=name, model_path=model_path, delta=delta, mati_s=mati_s,
-                      warn_ratio=warn_ratio, channels=channels, reorder_window_s=window,
+    if len({chan.stamp for chan in channels}) > 1:
+        # One loop, one clock: the node and replay measure a loop on one time line.
+        raise ConfigError(f'{where}: all channels of a loop must use the same stamp source '
+                          '(header or receive), found both')
+    return LoopConfig(name=name, model_path=model_path, delta=delta, mati_ns=mati_ns,
+                      warn_ratio=warn_ratio, channels=channels,
+                      reorder_window_ns=_DEFAULT_WINDOW_NS if window is None else window,
                       rr_order=rr_order, **limits)
 
 
@@ -290,7 +337,7 @@ def parse_loops(data: Any, source: str = 'loop config',
         raise ConfigError(f'{source}: loops is missing')
     loops = data['loops']
     if not isinstance(loops, list) or not loops:
-        raise ConfigError(f'{source}: loops must be a non-empty list, found {_kind(loops)}')
+        raise ConfigError(f'{source}: loops must be a non-empty list, found {kind_of(loops)}')
     result = tuple(_loop(item, i, source, base) for i, item in enumerate(loops))
     seen = set()
     for loop in result:
@@ -411,85 +458,3 @@ def select_loops(loops: Sequence[LoopConfig], names: Sequence[str] | None,
                           f'{", ".join(known)})')
     wanted = set(names)
     return tuple(loop for loop in loops if loop.name in wanted)
-
-
-def _seconds_to_ns(value: float | None) -> int | None:
-    return None if value is None else round(value * NS_PER_S)
-
-
-def monitor_for(plan_or_config, mati_ns: int | None = None, protocol_name: str | None = None,
-                error_hold_ns: int = NS_PER_S,
-                reset_threshold_ns: int | None = None) -> LoopMonitor:
-    """Build the :class:`~mati_monitor.monitor.core.LoopMonitor` of a configured loop.
-
-    The one place where the node and ``mati replay`` turn a loop into its monitor, so both
-    check the same rules with the same settings.
-
-    Parameters
-    ----------
-    plan_or_config : LoopPlan or LoopConfig
-        The loop's plan (:func:`mati_monitor.plan.plan_loop`): its MATI, protocol and the
-        certificate's persistence ``persistent_n``, ``h_min_s`` and ``mad_s`` are used, and
-        its config's ``max_delay_s`` and ``stamp_tolerance_s``. Or a bare config, with
-        ``mati_ns`` (and ``protocol_name``) given.
-    mati_ns : int, optional
-        The MATI to check; required with a config, overrides the plan's.
-    protocol_name : str, optional
-        The scheduling protocol (default: the plan's); for round robin (``'RR'``,
-        ``'round-robin'``, any case) the order of nodes is checked, expected to cycle
-        through the config's ``rr_order`` (default: the sorted node indices). An explicit
-        ``rr_order`` is also checked when the protocol is unknown (a fixed MATI) or custom,
-        and refused with TOD or sampled data.
-    error_hold_ns : int, optional
-        How long ERROR and WARN stay latched.
-    reset_threshold_ns : int, optional
-        Jump back of the stamps that restarts the sequence (default: max(1 s, 10 MATI)).
-
-    Returns
-    -------
-    LoopMonitor
-
-    Raises
-    ------
-    ConfigError
-        If a setting is out of range, or ``rr_order`` is given for a protocol other than
-        round robin.
-    """
-    plan = plan_or_config if hasattr(plan_or_config, 'config') else None
-    loop_cfg = plan.config if plan is not None else plan_or_config
-    if plan is not None:
-        mati_ns = plan.mati_ns if mati_ns is None else mati_ns
-        protocol_name = plan.protocol if protocol_name is None else protocol_name
-    if mati_ns is None:
-        raise ConfigError(f'loop {loop_cfg.name}: monitor_for needs the MATI (a plan, or '
-                          'mati_ns)')
-    is_rr = protocol_name is not None and \
-        protocol_name.strip().lower().replace('_', '-') in ('rr', 'round-robin')
-    if loop_cfg.rr_order is not None and protocol_name is not None and not is_rr \
-            and protocol_name != 'custom':
-        raise ConfigError(f'loop {loop_cfg.name}: rr_order is given, but the protocol of its '
-                          f'model is {protocol_name}, not round robin')
-    # Given explicitly, the order is checked even with a fixed MATI (no model, no protocol).
-    rr_order = loop_cfg.rr_order if loop_cfg.rr_order is not None else \
-        (loop_cfg.nodes if is_rr else None)
-    # The checks of issue 10 and 13: from the certificate (plan) and the loop config.
-    checks = {
-        'persistent_n': getattr(plan, 'persistent_n', None),
-        'h_min_ns': _seconds_to_ns(getattr(plan, 'h_min_s', None)),
-        'mad_ns': _seconds_to_ns(getattr(plan, 'mad_s', None)),
-        'max_delay_ns': _seconds_to_ns(loop_cfg.max_delay_s),
-        'stamp_tolerance_ns': _seconds_to_ns(loop_cfg.stamp_tolerance_s),
-    }
-    supported = {field.name for field in fields(MonitorSettings)}
-    for key, value in checks.items():
-        if value is not None and key not in supported:
-            # Never drop a configured check silently.
-            raise ConfigError(f'loop {loop_cfg.name}: {key} is set but this monitor core '
-                              'does not check it')
-    settings = MonitorSettings(
-        mati_ns=mati_ns, warn_ratio=loop_cfg.warn_ratio, error_hold_ns=error_hold_ns,
-        reorder_window_ns=round(loop_cfg.reorder_window_s * NS_PER_S),
-        reset_threshold_ns=reset_threshold_ns, rr_order=rr_order,
-        **{key: value for key, value in checks.items() if key in supported})
-    channels = [ChannelSpec(chan.topic, chan.node) for chan in loop_cfg.channels]
-    return LoopMonitor(loop_cfg.name, channels, settings)

@@ -1,165 +1,154 @@
-"""What the node and replay check each loop against: its MATI and where that came from.
+"""What the node and replay check each loop against: the contract between certify and monitor.
 
 :func:`plan_loop` turns a :class:`~mati_monitor.loops.LoopConfig` into a :class:`LoopPlan`:
-either the loop's fixed ``mati`` or the certified, checked MATI of its model for the chosen
-delta (from the certificate cache when the model digest matches, else computed). The node
-and ``mati replay`` both call it, so that live and offline verdicts use the same number.
+either the loop's configured ``mati`` (:meth:`LoopPlan.fixed`) or the certificates of its
+model (:func:`mati_monitor.certify.certify_loop`: every verified certificate, the monitored one
+first, from the cache when it rechecks). The node and ``mati replay`` both call it, and both
+build their monitor with :func:`monitor_for`, so live and offline verdicts use the same
+numbers.
 
-With ``certify.method: best`` (the default) the MATI is the larger verified one of the
-paper's method and the discrete certificate (:mod:`mati_monitor.certify.discrete_store`), and
-the plan then carries that certificate's h_min and MAD for the monitor.
-
-For a loop with l >= 2 nodes the plan also holds the certified MATI of the same loop under
-the protocol ``{persistent: N}`` for N = l .. l + 3 (:attr:`LoopPlan.mati_by_n`, the paper's
-method, cached like the loop's own certificate), so that the monitor can state the MATI
-certified for the persistence it actually observes (:func:`mati_for_observed_n`).
+The plan holds integers and objects only: times in ns (``mati_ns``, ``h_min_ns``,
+``mad_ns``; seconds are derived properties for display), the :class:`Protocol` object, the
+round-robin order, the certificates (:class:`~mati_monitor.certify.Bound`). A certified bound
+is floored to a whole ns exactly; a configured ``mati:`` is the decimal the user wrote,
+converted exactly (:func:`mati_monitor.loops.decimal_ns`: ``0.3`` is 300 000 000 ns).
 """
 
-import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from mati_monitor.certify import Verified, load_model, load_or_certify, require
-from mati_monitor.certify.display import format_down, format_up
-from mati_monitor.certify.model import Model, with_protocol
-from mati_monitor.certify.protocol import persistent
-from mati_monitor.errors import CertificationError, ConfigError
+from mati_monitor.certify import (
+    Bound,
+    Protocol,
+    Verified,
+    certify_loop,
+    load_model,
+)
+from mati_monitor.errors import ConfigError
 from mati_monitor.loops import LoopConfig, check_nodes
-from mati_monitor.units import NS_PER_S, ns_ceil, ns_floor
+from mati_monitor.monitor import ChannelSpec, LoopMonitor, MonitorSettings
+from mati_monitor.units import NS_PER_S, format_down, format_up
 
-__all__ = ['LoopPlan', 'plan_loop', 'mati_to_ns', 'mati_for_observed_n', 'PERSISTENCE_SPAN',
-           'h_min_to_plan', 'mad_to_plan']
+__all__ = ['LoopPlan', 'plan_loop', 'monitor_for', 'rr_order_for', 'FIXED']
 
-#: mati_by_n covers N = l .. l + PERSISTENCE_SPAN.
-PERSISTENCE_SPAN = 3
+#: ``method`` of a plan whose MATI is configured, not certified.
+FIXED = 'fixed'
 
 
 @dataclass(frozen=True)
 class LoopPlan:
-    """A loop's MATI with its provenance.
+    """A loop's certificates and what its monitor checks (integer ns inside).
 
     Attributes
     ----------
     config : LoopConfig
     mati_ns : int
-        The MATI the monitor checks, in ns (rounded down, and strictly below the bound for
-        sampled data).
-    mati_s : float
-        The certified (or fixed) value in seconds, before rounding.
-    delta : float or None
-        The certified delta (None for a fixed MATI and the discrete method, which has none).
+        The MATI the monitor checks (a certified bound floored to a whole ns, strictly below
+        it for sampled data; a configured one as written).
     method : str
-        ``'fixed'``, ``'hertneck2021 k=0.893'`` (the improved bound of Corollary 1 / the SOS
-        certificate at that k) or ``'discrete'`` (the exact discretisation,
-        :mod:`mati_monitor.certify.discrete`): whichever verified MATI is larger under the
-        model's ``certify.method: best`` (or the one asked for).
+        ``'fixed'``, ``'hertneck2021 k=0.893'`` (the paper's method at that k) or
+        ``'discrete'`` (the exact discretisation): the monitored certificate.
     verified : Verified
-        ``'exact'``, ``'numeric'``, or ``'fixed'`` for a configured MATI.
-    protocol : str or None
-        Scheduling protocol name of the model (None for a fixed MATI).
+        ``exact``, ``numeric``, or ``fixed`` for a configured MATI.
+    protocol : Protocol or None
+        The model's scheduling protocol (None for a configured MATI).
+    certificates : tuple of Bound
+        Every verified certificate of the loop, the monitored one first (empty for a
+        configured MATI).
+    h_min_ns, mad_ns : int or None
+        The monitored certificate's smallest interval (rounded up) and largest delay
+        (rounded down); None where it has none (the paper's method, sampled data without
+        delay, MAD 0: delays are then reported, not checked against a MAD).
+    rr_order : tuple of int or None
+        The cyclic order the monitor checks (round robin, or given in the config).
+    delta : float or None
+        The paper's method's delta (None for a configured MATI and the discrete method).
     gamma, L, k : float or None
-        The certificate's values.
+        The paper's certificate's values (None otherwise).
     baseline_mati_s : float or None
-        The baseline (k = 0) MATI, for comparison.
+        The paper's baseline (k = 0) MATI, for comparison.
     origin : str
         ``'config'``, ``'cache'`` or ``'computed'``.
-    protocol_checked : bool
-        Whether the monitor can check the certificate's protocol assumption on the topics
-        (:attr:`mati_monitor.certify.protocol.Protocol.checked`): True for RR, persistent N
-        and sampled data; False for TOD (a passive monitor cannot see which node has the
-        largest error), a custom protocol and a fixed MATI (whatever it assumes is unknown).
-    persistent_n : int or None
-        N of a ``{persistent: N}`` model (the monitor then checks it); None otherwise.
-    mati_by_n : tuple of (int, float)
-        Certified MATI in seconds of the same loop under ``{persistent: N}`` at the plan's
-        delta, for N = l .. l + 3 (ascending; an N without a certificate is left out); empty
-        for a fixed MATI or a single node.
-    h_min_s, mad_s : float or None
-        Shortest allowed interval (rounded up to a whole ns) and maximum allowable delay
-        (rounded down to a whole ns) of the discrete point used; None for the paper's method,
-        for sampled data without delay (no h_min needed) and for MAD 0 (no delay certified:
-        delays are reported, not checked against a MAD). The monitor checks intervals against
-        the MATI *at this MAD* and delays against this MAD: one certified box.
-    max_delay_s, stamp_tolerance_s : float or None
-        Copied from the loop config (the monitor's delay limit and bad-stamp tolerance).
+    mati_by_n : tuple of (int, int)
+        ``(N, mati_ns)``: the paper's MATI of the same loop under ``{persistent: N}``, N = l
+        .. l + 3 (an N without a certificate left out); empty for a configured MATI or a
+        single node.
     """
 
     config: LoopConfig
     mati_ns: int
-    mati_s: float
-    delta: float | None
     method: str
     verified: Verified
-    protocol: str | None
+    protocol: Protocol | None = None
+    certificates: tuple[Bound, ...] = ()
+    h_min_ns: int | None = None
+    mad_ns: int | None = None
+    rr_order: tuple[int, ...] | None = None
+    delta: float | None = None
     gamma: float | None = None
     L: float | None = None
     k: float | None = None
     baseline_mati_s: float | None = None
     origin: str = 'config'
-    protocol_checked: bool = False
-    persistent_n: int | None = None
-    mati_by_n: tuple[tuple[int, float], ...] = ()
-    h_min_s: float | None = None
-    mad_s: float | None = None
-    max_delay_s: float | None = None
-    stamp_tolerance_s: float | None = None
+    mati_by_n: tuple[tuple[int, int], ...] = ()
 
+    @classmethod
+    def fixed(cls, config: LoopConfig, mati_ns: int | None = None) -> 'LoopPlan':
+        """The plan of a configured MATI (default: the config's ``mati``), not certified.
 
-def mati_for_observed_n(plan: LoopPlan, n: int | None) -> float | None:
-    """The certified MATI (seconds) for an observed persistence ``n``.
+        An explicit ``rr_order`` is checked even then (no model, no protocol).
 
-    A schedule that is n-persistent with n < l (simultaneous messages merged into one
-    transmission) is also l-persistent, so it gets the value for N = l. None when ``n`` is
-    None, above the cached range, or its N had no certificate.
-    """
-    if n is None or not plan.mati_by_n:
-        return None
-    n = max(n, plan.mati_by_n[0][0])
-    return next((mati for big_n, mati in plan.mati_by_n if big_n == n), None)
+        Raises
+        ------
+        ConfigError
+            When neither is given.
+        """
+        mati_ns = config.mati_ns if mati_ns is None else mati_ns
+        if mati_ns is None:
+            raise ConfigError(f'loop {config.name}: no MATI configured (mati) and none given')
+        return cls(config=config, mati_ns=mati_ns, method=FIXED, verified=Verified.FIXED,
+                   rr_order=config.rr_order)
 
+    # -- seconds, for display --------------------------------------------------------------
+    @property
+    def mati_s(self) -> float:
+        """``mati_ns`` in seconds."""
+        return self.mati_ns / NS_PER_S
 
-def _mati_by_n(model: Model, delta: float, own_mati_s: float, use_cache: bool,
-               log: Callable[[str], None] | None) -> tuple[tuple[int, float], ...]:
-    l_nodes = len(model.nodes)
-    if l_nodes < 2:
-        return ()
-    out = []
-    for n in range(l_nodes, l_nodes + PERSISTENCE_SPAN + 1):
-        proto = persistent(n, l_nodes)
-        own = model.protocol
-        if (own.lam, own.M_W, own.alpha_W) == (proto.lam, proto.M_W, proto.alpha_W):
-            # The same constants (RR for N = l, or the model's own persistent N): the same
-            # certificate.
-            out.append((n, own_mati_s))
-            continue
-        try:
-            cert, _ = load_or_certify(with_protocol(model, proto), (delta,),
-                                      use_cache=use_cache)
-            out.append((n, require(cert, delta).improved.mati_s))
-        except CertificationError as exc:
-            if log:
-                log(f'persistence N={n}: no MATI certified ({exc})')
-    return tuple(out)
+    @property
+    def h_min_s(self) -> float | None:
+        """``h_min_ns`` in seconds (None: no minimum)."""
+        return None if self.h_min_ns is None else self.h_min_ns / NS_PER_S
 
+    @property
+    def mad_s(self) -> float | None:
+        """``mad_ns`` in seconds (None: no delay certified)."""
+        return None if self.mad_ns is None else self.mad_ns / NS_PER_S
 
-def mati_to_ns(mati_s: float, strict: bool = False) -> int:
-    """Convert a MATI bound in seconds to integer ns, never rounding up.
+    @property
+    def protocol_name(self) -> str | None:
+        """The protocol's name (None for a configured MATI)."""
+        return None if self.protocol is None else str(self.protocol.name)
 
-    With ``strict`` (sampled data, eq. ``eq_bound_sd``) the result is strictly below the
-    bound, so that an interval equal to the returned value is still certified.
-    """
-    exact = mati_s * NS_PER_S
-    ns = math.floor(exact)
-    if strict and ns >= exact:
-        ns -= 1
-    if ns <= 0:
-        raise ConfigError(f'MATI {mati_s!r} s is below one nanosecond')
-    return ns
+    @property
+    def protocol_checked(self) -> bool:
+        """Whether the monitor can check the certificate's protocol assumption on the topics.
+
+        True for RR, persistent N and sampled data; False for TOD (a passive monitor cannot
+        see which node has the largest error), a custom protocol and a configured MATI
+        (whatever it assumes is unknown).
+        """
+        return self.protocol is not None and self.protocol.checked
+
+    @property
+    def persistent_n(self) -> int | None:
+        """N of a ``{persistent: N}`` model (the monitor then checks it); None otherwise."""
+        return None if self.protocol is None else self.protocol.N
 
 
 def plan_loop(loop: LoopConfig, use_cache: bool = True,
               log: Callable[[str], None] | None = None) -> LoopPlan:
-    """Resolve the MATI of one configured loop.
+    """Resolve the certificates of one configured loop.
 
     Parameters
     ----------
@@ -167,126 +156,122 @@ def plan_loop(loop: LoopConfig, use_cache: bool = True,
     use_cache : bool
         Use (and fill) the certificate cache.
     log : callable, optional
-        Receives one informational line (certificate values and where they came from).
+        Receives informational lines (certificate values and where they came from).
 
     Raises
     ------
     MatiError
         ``ModelError`` for a bad model file, ``CertificationError`` when no MATI can be
-        certified for the delta, ``ConfigError`` when the certified MATI is below one
-        nanosecond. Any delta may be asked for, listed in the model's ``certify.delta`` or
-        not: it is certified (or taken from the cache) on demand.
+        certified for the delta, ``ConfigError`` when the loop's channels do not match the
+        model's nodes, ``rr_order`` is given for a protocol other than round robin, or the
+        certified MATI is below one nanosecond.
     """
-    if loop.mati_s is not None:
-        plan = LoopPlan(config=loop, mati_ns=mati_to_ns(loop.mati_s), mati_s=loop.mati_s,
-                        delta=None, method='fixed', verified=Verified.FIXED,
-                        protocol=None, max_delay_s=loop.max_delay_s,
-                        stamp_tolerance_s=loop.stamp_tolerance_s)
+    if loop.mati_ns is not None:
         if log:
             log(f'loop {loop.name}: fixed MATI {loop.mati_s:g} s from the config (not '
                 'certified here)')
-        return plan
-    # Loaded here: the discrete method needs scipy.linalg (0.6 s), fixed-MATI loops do not.
-    from mati_monitor.certify.discrete_store import (
-        DISCRETE,
-        PAPER,
-        best_of,
-        inputs_for,
-        load_or_certify_discrete,
-        wanted,
-    )
+        return LoopPlan.fixed(loop)
     model = load_model(loop.model_path)
-    check_nodes(loop, model.protocol.nodes)  # issue 10 §6: the node and replay alike
+    protocol = model.protocol
+    check_nodes(loop, protocol.nodes)  # the node and replay alike
+    rr_order = rr_order_for(loop, protocol)
     delta = loop.delta if loop.delta is not None else model.deltas[0]
-    use_paper, use_discrete = wanted(model.method)
-    discrete, discrete_origin = None, None
-    if use_discrete:
-        discrete, discrete_origin = load_or_certify_discrete(
-            model, inputs_for(model, loop.rr_order), use_cache=use_cache)
-    result, origin, paper_error = None, None, None
-    if use_paper:
-        try:
-            cert, origin = load_or_certify(model, (delta,), use_cache=use_cache)
-            result = require(cert, delta)
-        except CertificationError as exc:
-            paper_error = exc
-    paper = result.improved if result is not None else None
-    best = best_of(paper.mati_s if paper is not None else None, discrete)
-    if best is None:
-        if paper_error is not None:
-            raise paper_error
-        raise CertificationError(f'{model.name}: the discrete method proved no MATI '
-                                 f'(certify.method {model.method})')
-    strict = model.protocol.sampled_data
-    common = dict(config=loop, mati_ns=mati_to_ns(best.mati_s, strict), mati_s=best.mati_s,
-                  protocol=model.protocol.name, baseline_mati_s=None if result is None or
-                  result.baseline is None or not result.baseline.ok
-                  else result.baseline.mati_s, protocol_checked=model.protocol.checked,
-                  persistent_n=model.protocol.N,
-                  mati_by_n=() if paper is None else
-                  _mati_by_n(model, delta, paper.mati_s, use_cache, log),
-                  max_delay_s=loop.max_delay_s, stamp_tolerance_s=loop.stamp_tolerance_s)
-    if best.point is None:
-        plan = LoopPlan(delta=delta, method=f'{PAPER} k={paper.k:.4g}',
-                        verified=paper.verified, gamma=paper.gamma, L=paper.L, k=paper.k,
-                        origin=origin, **common)
-    else:
-        point = best.point
-        plan = LoopPlan(delta=None, method=DISCRETE, verified=point.verified,
-                        origin=discrete_origin, h_min_s=h_min_to_plan(point.h_min_s),
-                        mad_s=mad_to_plan(point.mad_s), **common)
+    selection = certify_loop(model, delta, rr_order=loop.rr_order, use_cache=use_cache,
+                             log=log)
+    best = selection.best
+    paper = selection.paper
+    baseline = None if paper is None or paper.baseline is None or not paper.baseline.ok \
+        else paper.baseline.mati_s
+    plan = LoopPlan(config=loop, mati_ns=best.mati_ns, method=best.label,
+                    verified=best.verified, protocol=protocol,
+                    certificates=selection.bounds, h_min_ns=best.h_min_ns,
+                    mad_ns=best.mad_ns, rr_order=rr_order,
+                    delta=delta if best.k is not None else None, gamma=best.gamma,
+                    L=best.L, k=best.k, baseline_mati_s=baseline, origin=selection.origin,
+                    mati_by_n=selection.persistence)
     if log:
-        _log_plan(log, loop, model, plan, paper, discrete)
+        _log_plan(log, plan, selection)
     return plan
 
 
-def h_min_to_plan(h_min_s: float) -> float | None:
-    """The h_min the monitor checks: the certified one rounded *up* to a whole ns.
+def rr_order_for(loop: LoopConfig, protocol: Protocol | None) -> tuple[int, ...] | None:
+    """The cyclic order the monitor checks for a loop under ``protocol``.
 
-    ``monitor_for`` rounds seconds to the nearest ns; a value that is a whole number of ns
-    survives that exactly, so the monitor never accepts an interval below the certified
-    h_min. None when the certificate needs none (sampled data without delay).
+    The config's ``rr_order`` when given (also for a custom protocol, and for a configured
+    MATI, ``protocol`` None), else the ascending nodes for round robin; None otherwise.
+
+    Raises
+    ------
+    ConfigError
+        If ``rr_order`` is given for TOD, persistent N or sampled data.
     """
-    if not h_min_s > 0.0:
-        return None
-    return ns_ceil(h_min_s) / NS_PER_S
+    if loop.rr_order is not None:
+        if protocol is not None and not protocol.round_robin and protocol.name != 'custom':
+            raise ConfigError(f'loop {loop.name}: rr_order is given, but the protocol of its '
+                              f'model is {protocol.name}, not round robin')
+        return loop.rr_order
+    return loop.nodes if protocol is not None and protocol.round_robin else None
 
 
-def mad_to_plan(mad_s: float) -> float | None:
-    """The MAD the monitor checks: the certified one rounded *down* to a whole ns.
+def monitor_for(plan: LoopPlan, *, error_hold_ns: int = NS_PER_S,
+                reset_threshold_ns: int | None = None) -> LoopMonitor:
+    """Build the :class:`~mati_monitor.monitor.LoopMonitor` of a planned loop.
 
-    None for MAD 0: a certificate without delay, like the paper's method, assumes
-    transmissions arrive when sent; the monitor then reports delays (and checks the loop's
-    ``max_delay_s``) but does not warn on every positive one (README "Two certificates").
+    The one place where the node and ``mati replay`` turn a loop into its monitor, so both
+    check the same rules with the same settings: the plan's MATI, round-robin order,
+    persistence N, h_min and MAD, and the config's warn ratio, reorder window, delay limit
+    and stamp tolerance.
+
+    Parameters
+    ----------
+    plan : LoopPlan
+        From :func:`plan_loop` or :meth:`LoopPlan.fixed`.
+    error_hold_ns : int, optional
+        How long ERROR and WARN stay latched.
+    reset_threshold_ns : int, optional
+        Jump back of the stamps that restarts the sequence (default: max(1 s, 10 MATI)).
+
+    Raises
+    ------
+    ConfigError
+        If a setting is out of range.
     """
-    if not mad_s > 0.0:
-        return None
-    return ns_floor(mad_s) / NS_PER_S
+    loop = plan.config
+    settings = MonitorSettings(
+        mati_ns=plan.mati_ns, warn_ratio=loop.warn_ratio, error_hold_ns=error_hold_ns,
+        reorder_window_ns=loop.reorder_window_ns, reset_threshold_ns=reset_threshold_ns,
+        rr_order=plan.rr_order, persistent_n=plan.persistent_n, h_min_ns=plan.h_min_ns,
+        mad_ns=plan.mad_ns, max_delay_ns=loop.max_delay_ns,
+        stamp_tolerance_ns=loop.stamp_tolerance_ns, graded_mati_ns=plan.mati_by_n)
+    channels = [ChannelSpec(chan.topic, chan.node) for chan in loop.channels]
+    return LoopMonitor(loop.name, channels, settings)
 
 
-def _log_plan(log, loop, model, plan, paper, discrete) -> None:
+def _log_plan(log, plan: LoopPlan, selection) -> None:
     # Rounded down (MATIs) and up (gamma, L, h_min): a log line never claims more than checked.
+    name, protocol = plan.config.name, plan.protocol
+    paper, discrete = selection.paper, selection.discrete
     if paper is not None:
-        log(f"loop {loop.name}: paper's method MATI {format_down(paper.mati_s, 6)} s "
-            f'(delta={loop.delta if loop.delta is not None else model.deltas[0]:g}, '
-            f'k={paper.k:.4g}, gamma={format_up(paper.gamma, 6)}, L={format_up(paper.L, 6)}, '
-            f'protocol {model.protocol.name}, verified {paper.verified})')
+        point = paper.improved
+        log(f"loop {name}: paper's method MATI {format_down(point.mati_s, 6)} s "
+            f'(delta={selection.delta:g}, k={point.k:.4g}, gamma={format_up(point.gamma, 6)}, '
+            f'L={format_up(point.L, 6)}, protocol {protocol.name}, verified {point.verified})')
     if discrete is not None:
-        log(f'loop {loop.name}: discrete method ' + ', '.join(
+        log(f'loop {name}: discrete method ' + ', '.join(
             f'MAD {format_down(p.mad_s, 6)} s: ' +
             (f'MATI {format_down(p.mati_s, 6)} s (h_min {format_up(p.h_min_s, 6)} s, '
              f'{p.verified})' if p.mati_s > 0.0 else 'no MATI proven')
             for p in discrete.points))
     checks = ''
-    if plan.h_min_s is not None:
+    if plan.h_min_ns is not None:
         checks += f', h_min {format_up(plan.h_min_s, 6)} s'
-    if plan.mad_s is not None:
+    if plan.mad_ns is not None:
         checks += f', MAD {format_down(plan.mad_s, 6)} s'
-    log(f'loop {loop.name}: monitoring MATI {format_down(plan.mati_s, 6)} s from '
+    log(f'loop {name}: monitoring MATI {format_down(plan.mati_s, 6)} s from '
         f'{plan.method}{checks} (verified {plan.verified}; certificate {plan.origin})')
     if not plan.protocol_checked:
-        log(f'loop {loop.name}: protocol {model.protocol.name}: assumed, not observable '
-            'by a passive monitor')
+        log(f'loop {name}: protocol {protocol.name}: assumed, not observable by a passive '
+            'monitor')
     if plan.mati_by_n:
-        log(f"loop {loop.name}: paper's method MATI for persistence " + ', '.join(
-            f'N={n}: {format_down(mati, 6)} s' for n, mati in plan.mati_by_n))
+        log(f"loop {name}: paper's method MATI for persistence " + ', '.join(
+            f'N={n}: {format_down(mati_ns / NS_PER_S, 6)} s' for n, mati_ns in plan.mati_by_n))

@@ -6,10 +6,12 @@ and a report.
 
 import math
 import time
+from decimal import ROUND_CEILING, ROUND_FLOOR, Decimal
 from fractions import Fraction
 
 __all__ = ['NS_PER_S', 'seconds', 'ns_floor', 'ns_ceil', 'format_seconds', 'format_fixed',
-           'format_stamp', 'format_stamp_exact', 'format_interval_exact']
+           'format_stamp', 'format_stamp_exact', 'format_interval_exact', 'format_down',
+           'format_up']
 
 NS_PER_S = 1_000_000_000
 
@@ -73,3 +75,29 @@ def format_interval_exact(ns: int) -> str:
     """A duration in seconds, exact to the nanosecond, without trailing zeros."""
     text = format_stamp_exact(ns).rstrip('0')
     return text + '0' if text.endswith('.') else text
+
+
+def _format_directed(value: float, digits: int, rounding: str) -> str:
+    if not math.isfinite(value):
+        return str(value)
+    exact = Decimal(value)    # the double's exact value: no rounding before ours
+    if exact == 0:
+        return '0'
+    quantum = Decimal(1).scaleb(exact.adjusted() - digits + 1)
+    rounded = exact.quantize(quantum, rounding=rounding).normalize()
+    text = str(rounded)
+    # normalize() writes 100 as 1E+2: plain digits read better up to 1e16.
+    if 'E' in text and 0 <= rounded.adjusted() < 16:
+        return format(rounded, 'f')
+    return text.replace('E', 'e')
+
+
+def format_down(value: float, digits: int = 4) -> str:
+    """``value`` to ``digits`` significant digits, rounded towards minus infinity (MATIs)."""
+    return _format_directed(value, digits, ROUND_FLOOR)
+
+
+def format_up(value: float, digits: int = 4) -> str:
+    """``value`` to ``digits`` significant digits, rounded towards plus infinity (for gamma
+    and L: a smaller printed value would read as a better certificate)."""
+    return _format_directed(value, digits, ROUND_CEILING)

@@ -6,8 +6,8 @@ from decimal import Decimal, localcontext
 
 import pytest
 
-from mati_monitor.certify.bound import mati_bound
-from mati_monitor.certify.protocol import lambda_upper
+from mati_monitor.certify._bound import mati_bound
+from mati_monitor.certify._protocol import lambda_upper
 
 LAM = math.sqrt(0.5)
 #: mati_bound rounds down by at most this much (its error bound, well-conditioned inputs).

@@ -13,8 +13,8 @@ from rclpy import serialization
 from sensor_msgs.msg import Imu
 from std_msgs.msg import Header, String
 
-from mati_monitor.bag import cdr
-from mati_monitor.bag.cdr import (
+from mati_monitor.bag import _cdr as cdr
+from mati_monitor.bag._cdr import (
     MalformedMessageError,
     gather_u64_le,
     has_header,
@@ -197,7 +197,7 @@ def test_node_and_replay_decide_header_stamps_by_one_rule(tmp_path, monkeypatch)
     bag's schema) both come to :func:`starts_with_header`, and agree: a Header first field
     named ``header``, one named otherwise, a bare Header and a type without one."""
     from mati_monitor.bag import BagWriter, open_bag
-    from mati_monitor.ros import graph
+    from mati_monitor.ros import _graph as graph
 
     share = tmp_path / 'prefix' / 'share' / 'mati_test_msgs' / 'msg'
     share.mkdir(parents=True)

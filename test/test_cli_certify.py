@@ -240,15 +240,15 @@ def test_printed_values_never_exceed_the_certified_ones(path, capsys):
                                             (0.2, '0.2', '0.2001'), (2.0, '2', '2'),
                                             (123456.7, '123400', '123500')])
 def test_directed_formatting(value, down, up):
-    from mati_monitor.cli.certify import format_down, format_up
+    from mati_monitor.cli._certify import format_down, format_up
     assert format_down(value) == down and format_up(value) == up
     assert float(format_down(value)) <= value <= float(format_up(value))
 
 
 def test_improvement_says_100_percent_only_when_it_is():
-    from mati_monitor.certify.certificate import Certificate, DeltaResult
-    from mati_monitor.certify.point import KPoint
-    from mati_monitor.cli.certify import format_table
+    from mati_monitor.certify._certificate import Certificate, DeltaResult
+    from mati_monitor.certify._point import KPoint
+    from mati_monitor.cli._certify import format_table
 
     def table(base, improved):
         r = DeltaResult(0.1, KPoint(0.0, base, 1.0, 1.0, 'optimal', 'exact'),

@@ -18,11 +18,11 @@ import pytest
 from conftest import CONFIG
 
 from mati_monitor.bag import VIOLATION_METADATA, open_bag
-from mati_monitor.certify.discrete import constant_interval_limit
-from mati_monitor.certify.model import load_model
-from mati_monitor.demo.analysis import LoopView
-from mati_monitor.demo.schedule import BAND_NS, ScheduleSettings, TransmissionSchedule
-from mati_monitor.demo.supervise import _prepare_out, format_table
+from mati_monitor.certify._model import load_model
+from mati_monitor.certify.discrete._problem import constant_interval_limit
+from mati_monitor.demo._analysis import LoopView
+from mati_monitor.demo._schedule import BAND_NS, ScheduleSettings, TransmissionSchedule
+from mati_monitor.demo._supervise import _prepare_out, format_table
 from mati_monitor.errors import ConfigError
 from ros_harness import next_domain_id, node_env
 
@@ -83,7 +83,7 @@ def test_table_shows_the_status():
 def test_analysis_counts_intervals_and_late_deliveries(tmp_path):
     from types import SimpleNamespace
 
-    from mati_monitor.demo.analysis import analyse
+    from mati_monitor.demo._analysis import analyse
 
     out = _prepare_out(tmp_path / 'demo')
     t0, ms = 1_000_000_000_000, 1_000_000
@@ -99,7 +99,7 @@ def test_analysis_counts_intervals_and_late_deliveries(tmp_path):
                                    f'{t0},1,-0.5,0,0\n{t0 + 500 * ms},0.6,-0.2,0.1,0\n')
     plan = SimpleNamespace(mati_ns=MATI_NS, mati_s=MATI_NS / 1e9, delta=0.1, k=0.89,
                            method='hertneck2021 k=0.89',
-                           baseline_mati_s=0.1399, verified='exact', protocol='TOD',
+                           baseline_mati_s=0.1399, verified='exact', protocol_name='TOD',
                            config=SimpleNamespace(warn_ratio=0.8))
     final = LoopView('WARN', 'WARN', {'mati_s': repr(MATI_NS / 1e9), 'violations': '2',
                                       'transmissions': '4'}, t0 + 1100 * ms, 0.0)
@@ -137,7 +137,7 @@ def test_out_dir_must_be_empty_or_an_earlier_demo(tmp_path):
 
 
 def test_loopback_env_drops_off_host_settings(monkeypatch):
-    from mati_monitor.demo.supervise import _loopback_env
+    from mati_monitor.demo._supervise import _loopback_env
 
     monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'SUBNET')
     monkeypatch.setenv('ROS_STATIC_PEERS', '192.0.2.7')

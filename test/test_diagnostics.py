@@ -3,6 +3,7 @@
 import math
 from dataclasses import replace
 
+from mati_monitor.certify import persistent
 from mati_monitor.diagnostics import (
     INTERVAL_LAYOUT,
     interval_values,
@@ -14,7 +15,7 @@ from mati_monitor.diagnostics import (
 )
 from mati_monitor.loops import load_loops
 from mati_monitor.monitor import ChannelSpec, LoopMonitor, MonitorSettings
-from mati_monitor.plan import mati_for_observed_n, plan_loop
+from mati_monitor.plan import plan_loop
 
 MS = 1_000_000
 T0 = 1_000 * 1_000_000_000
@@ -125,24 +126,32 @@ def test_fixed_precision_rounds_a_mati_down_and_a_measured_duration_up():
 
 
 def test_observed_persistence_gives_the_certified_mati_for_it(tmp_path):
-    plan = replace(_plan(tmp_path), mati_by_n=((3, 0.15), (4, 0.1234567), (5, 0.1)),
-                   protocol_checked=True, persistent_n=3)
-    mon = LoopMonitor('lp', [ChannelSpec(topic, i) for i, topic in enumerate(TOPICS)],
-                      MonitorSettings(mati_ns=100 * MS, persistent_n=3))
+    graded = ((3, 150 * MS), (4, 123_456_700), (5, 100 * MS))
+    plan = replace(_plan(tmp_path), mati_by_n=graded, protocol=persistent(3, 3))
+
+    def monitor(graded):
+        return LoopMonitor('lp', [ChannelSpec(topic, i) for i, topic in enumerate(TOPICS)],
+                           MonitorSettings(mati_ns=100 * MS, persistent_n=3,
+                                           graded_mati_ns=graded))
+
+    mon, mon4 = monitor(graded), monitor(graded[:2])
     # Nodes 0, 1, 2, then 0, 1, 0, 1, 2: node 2 skipped 4 transmissions (N = 3 broken).
     for k, node in enumerate((0, 1, 2, 0, 1, 0, 1, 2, 0)):
         stamp = T0 + k * 10 * MS
         mon.observe(stamp, node, stamp)
+        mon4.observe(stamp, node, stamp)
     status = mon.status(T0 + 90 * MS)
     kv = _values(status_report(status, plan))
     assert kv['observed_N'] == '5' and kv['mati_observed_s'] == '0.100000'
     assert int(kv['persistence_errors']) == status.persistence_errors >= 1
     assert int(kv['warnings']) == status.warnings >= 1
     assert kv['protocol_checked'] == 'true'
-    plan4 = replace(plan, mati_by_n=((3, 0.15), (4, 0.1234567)))
-    assert _values(status_report(status, plan4))['mati_observed_s'] == 'n/a'  # outside
-    assert mati_for_observed_n(plan, 4) == 0.1234567
-    assert seconds_down(round(0.1234567 * 1e9)) == '0.123456'
+    status4 = mon4.status(T0 + 90 * MS)
+    assert _values(status_report(status4, plan))['mati_observed_s'] == 'n/a'  # outside
+    settings = mon.settings
+    assert settings.mati_for_n(4) == 123_456_700 and settings.mati_for_n(2) == 150 * MS
+    assert settings.mati_for_n(6) is None and settings.mati_for_n(None) is None
+    assert seconds_down(123_456_700) == '0.123456'
 
 
 def test_lost_messages_and_slow_deadlines_are_keys_and_notes(tmp_path):
@@ -174,7 +183,7 @@ def test_interval_companion_follows_its_documented_layout(tmp_path):
 
 
 def test_certified_bounds_are_shown_on_the_safe_side(tmp_path):
-    plan = replace(_plan(tmp_path), h_min_s=0.0100000004, mad_s=0.0500000006,
+    plan = replace(_plan(tmp_path), h_min_ns=10_000_001, mad_ns=50_000_000,
                    baseline_mati_s=0.0999999999)
     kv = _values(status_report(_status(), plan))
     # h_min is a lower bound (shown up), the MAD and the MATIs upper bounds (shown down).

@@ -11,16 +11,16 @@ import numpy as np
 import pytest
 from scipy.linalg import expm
 
-from mati_monitor.certify.discrete import (
+from mati_monitor.certify._model import load_model
+from mati_monitor.certify._point import Verified
+from mati_monitor.certify.discrete._expm_bounds import single_blas_thread
+from mati_monitor.certify.discrete._problem import (
     DiscreteNotSupportedError,
     DiscreteProblem,
     certify_discrete,
     constant_interval_limit,
 )
-from mati_monitor.certify.discrete_proof import recheck
-from mati_monitor.certify.expm_bounds import single_blas_thread
-from mati_monitor.certify.model import load_model
-from mati_monitor.certify.point import Verified
+from mati_monitor.certify.discrete._proof import recheck
 
 CONFIG = Path(__file__).resolve().parent.parent / 'config'
 
@@ -180,7 +180,7 @@ def test_recheck_catches_a_tampered_p(example2_sd):
     assert prob.recheck(point)
     fam = prob.family(0.0, point.mati_s * prob.omega)
     cert = point.certificate
-    from mati_monitor.certify.discrete_families import Cell
+    from mati_monitor.certify.discrete._families import Cell
     cells = [Cell(int(c[0]), *c[1:]) for c in cert['cells']]
     p = np.array(cert['P'][0])
     assert recheck(fam, [p], cells)[0]

@@ -19,18 +19,18 @@ from test_replay import BASE, MS, TYPES, _cdr, _json
 
 from mati_monitor.bag import BagWriter
 from mati_monitor.certify import load_or_certify, require
-from mati_monitor.certify.discrete import DiscreteProblem
-from mati_monitor.certify.discrete_store import (
+from mati_monitor.certify._model import load_model
+from mati_monitor.certify.discrete._problem import DiscreteProblem
+from mati_monitor.certify.discrete._store import (
     DEFAULT_TIME_BUDGET_S,
     discrete_cache_path,
     inputs_for,
     load_or_certify_discrete,
 )
-from mati_monitor.certify.model import load_model
-from mati_monitor.cli import certify as certify_cli
-from mati_monitor.loops import monitor_for, parse_loops
-from mati_monitor.plan import h_min_to_plan, mad_to_plan, plan_loop
-from mati_monitor.units import NS_PER_S
+from mati_monitor.cli import _certify as certify_cli
+from mati_monitor.loops import parse_loops
+from mati_monitor.plan import monitor_for, plan_loop
+from mati_monitor.units import NS_PER_S, ns_ceil, ns_floor
 
 CONFIG = Path(__file__).resolve().parent.parent / 'config'
 
@@ -214,9 +214,12 @@ def test_plan_uses_the_best_certified_mati():
     assert origin == 'cache'                          # the plan filled the cache
     (point,) = discrete.points
     paper = require(load_or_certify(model, (0.1,))[0], 0.1).improved
-    assert plan.method == 'discrete' and plan.mati_s == point.mati_s > paper.mati_s
-    assert plan.delta is None and plan.verified == 'numeric'
-    assert plan.mati_ns <= plan.mati_s * NS_PER_S
+    assert plan.method == 'discrete' and plan.certificates[0].mati_s == point.mati_s
+    assert point.mati_s > paper.mati_s and plan.delta is None and plan.verified == 'numeric'
+    # Floored to a whole ns exactly; the paper's certificate is kept beside it.
+    assert plan.mati_ns == ns_floor(point.mati_s) and plan.mati_ns <= point.mati_s * NS_PER_S
+    assert [b.method for b in plan.certificates] == ['discrete', 'hertneck2021']
+    assert plan.certificates[1].mati_ns == ns_floor(paper.mati_s)
     # h_min: never below the certified one once in ns; no MAD (delay-free certificate).
     assert plan.h_min_s >= point.h_min_s > 0 and plan.mad_s is None
     settings = monitor_for(plan).settings
@@ -240,7 +243,7 @@ def test_plan_checks_the_mad_of_the_point_it_uses(tmp_path):
     result, _ = load_or_certify_discrete(model, time_budget_s=1.0)
     plan = plan_loop(_loop(path, channels=(('/x', 0),)))
     assert plan.origin == 'cache' and plan.method == 'discrete'
-    assert plan.mati_s == result.points[0].mati_s
+    assert plan.mati_ns == ns_floor(result.points[0].mati_s)
     # The double 0.05 is 0.05000000000000000277..: its ns ceiling is 50_000_001 (the proof is
     # for the double, so 50 ms exactly is not claimed); the double 0.2 is above 0.2 too and
     # its floor is 200 ms.
@@ -254,11 +257,8 @@ def test_h_min_rounds_up_and_mad_down_to_whole_ns():
     for value in [1e-9, 0.016173127303955127, 0.2, 0.1, 1.0 / 3.0] + \
             [rng.uniform(1e-6, 2.0) for _ in range(500)]:
         exact = Fraction(value) * NS_PER_S
-        assert round(h_min_to_plan(value) * NS_PER_S) >= exact
-        assert round(h_min_to_plan(value) * NS_PER_S) - exact < 1
-        assert round(mad_to_plan(value) * NS_PER_S) <= exact
-        assert exact - round(mad_to_plan(value) * NS_PER_S) < 1
-    assert h_min_to_plan(0.0) is None and mad_to_plan(0.0) is None
+        assert 0 <= ns_ceil(value) - exact < 1
+        assert 0 <= exact - ns_floor(value) < 1
 
 
 # ---------------------------------------------------------------- replay checks them
@@ -329,7 +329,7 @@ def test_the_loop_rr_order_is_the_order_certified():
     plan = plan_loop(_loop(CONFIG / 'example2_rr.yaml', rr_order=[1, 0]))
     result, origin = load_or_certify_discrete(model, inputs_for(model, (1, 0)))
     assert origin == 'cache' and result.rr_order == (1, 0)
-    assert plan.method == 'discrete' and plan.mati_s == result.points[0].mati_s
+    assert plan.method == 'discrete' and plan.mati_ns == ns_floor(result.points[0].mati_s)
     # Two nodes: the order (1, 0) is the same cycle as (0, 1), so the same limit.
     assert result.limit_s == pytest.approx(load_or_certify_discrete(model)[0].limit_s,
                                            rel=1e-9)

@@ -34,7 +34,7 @@ from fleet_helpers import (
 from mati_monitor.cli.main import main
 from mati_monitor.errors import BagError
 from mati_monitor.fleet import discover_bags
-from mati_monitor.fleet.outputs import write_atomic
+from mati_monitor.fleet._outputs import write_atomic
 from mati_monitor.units import NS_PER_S
 
 REPO = Path(__file__).resolve().parents[1]
@@ -69,12 +69,13 @@ if _LOG:
 
     # Before plan, replay and the fleet engines import these names from their modules.
     import mati_monitor.certify as _certify
-    import mati_monitor.certify.engine as _engine
-    _certify.load_or_certify = _engine.load_or_certify = _counted('load_or_certify',
-                                                                  _engine.load_or_certify)
+    import mati_monitor.certify._engine as _engine
+    import mati_monitor.certify._select as _select   # certify_loop, which plan_loop calls
+    _certify.load_or_certify = _engine.load_or_certify = _select.load_or_certify = _counted(
+        'load_or_certify', _engine.load_or_certify)
     import mati_monitor.plan as _plan
     _plan.plan_loop = _counted('plan_loop', _plan.plan_loop)
-    import mati_monitor.fleet.engines as _engines   # (imports fleet.task)
+    import mati_monitor.fleet._engines as _engines   # (imports fleet.task)
     _engines.check_bag = _counted('check_bag', _engines.check_bag)
 """
 
@@ -372,10 +373,10 @@ def test_bad_options_are_one_line_exit_2(tmp_path, capsys):
 
 def test_histogram_bins_from_one_hold_exactly_the_violations(tmp_path):
     from mati_monitor.fleet import FleetBag, FleetContext, check_bag
-    from mati_monitor.fleet.task import HIST_STEP
+    from mati_monitor.fleet._task import HIST_STEP
     from mati_monitor.loops import load_loops
     from mati_monitor.plan import plan_loop
-    from mati_monitor.replay import replay_bags
+    from mati_monitor.replay._replay import replay_bags
 
     mati_ns = 300 * MS
     steps = [REGULAR] * 5 + [mati_ns, mati_ns + 1, REGULAR, 3 * mati_ns, 1] + [REGULAR] * 3

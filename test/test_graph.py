@@ -1,13 +1,13 @@
-"""The node's graph helpers (mati_monitor.ros.graph), in-process: no node, no rclpy.init."""
+"""The node's graph helpers (mati_monitor.ros._graph), in-process: no node, no rclpy.init."""
 
 import pytest
 import yaml
 
-from mati_monitor.bag.cdr import has_header as bag_has_header
-from mati_monitor.bag.cdr import header_stamp_ns
-from mati_monitor.bag.msgdefs import search_prefixes
+from mati_monitor.bag._cdr import has_header as bag_has_header
+from mati_monitor.bag._cdr import header_stamp_ns
+from mati_monitor.bag._msgdefs import search_prefixes
 from mati_monitor.errors import ConfigError
-from mati_monitor.ros.graph import full_type_name, has_header, message_class, offered_qos_yaml
+from mati_monitor.ros._graph import full_type_name, has_header, message_class, offered_qos_yaml
 
 
 def _installed_types() -> list[str]:
@@ -102,7 +102,7 @@ def test_offered_qos_of_discovered_publishers():
 
 
 def test_pick_type_takes_the_one_usable_type_of_the_graph():
-    from mati_monitor.ros.graph import pick_type
+    from mati_monitor.ros._graph import pick_type
 
     # A stray publisher of a headerless type beside a correct one: the correct one is taken.
     assert pick_type(('geometry_msgs/msg/PointStamped', 'std_msgs/msg/Float64'), True) == \
@@ -120,7 +120,7 @@ def test_slowest_deadline_ignores_publishers_that_offer_none():
     from rclpy.duration import Duration
     from rclpy.qos import QoSProfile
 
-    from mati_monitor.ros.graph import slowest_deadline_ns
+    from mati_monitor.ros._graph import slowest_deadline_ns
 
     none = QoSProfile(depth=1)
     infinite = QoSProfile(depth=1, deadline=Duration(nanoseconds=2**63 - 1))

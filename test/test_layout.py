@@ -57,8 +57,8 @@ print(json.dumps(ros))
 def test_core_module_list_is_complete():
     modules = _core_modules()
     # The walk sees the subpackages and their modules, not only the top level.
-    for name in ('mati_monitor.loops', 'mati_monitor.diagnostics', 'mati_monitor.monitor.core',
-                 'mati_monitor.bag.cdr', 'mati_monitor.certify.lmi', 'mati_monitor.cli.main'):
+    for name in ('mati_monitor.loops', 'mati_monitor.diagnostics', 'mati_monitor.monitor._core',
+                 'mati_monitor.bag._cdr', 'mati_monitor.certify._lmi', 'mati_monitor.cli.main'):
         assert name in modules, modules
     assert not any(name.startswith(ROS_SUBPACKAGES) for name in modules), modules
     assert len(modules) >= 20, modules
@@ -99,4 +99,4 @@ def test_the_ros_check_recognises_ros():
     # The predicate the two tests above rely on: ROS modules in, the package's own out.
     assert _is_ros('rclpy.node') and _is_ros('std_msgs.msg') and _is_ros('rcl_interfaces')
     assert _is_ros('diagnostic_msgs.msg._diagnostic_array')
-    assert not _is_ros('mati_monitor.bag.msgdefs') and not _is_ros('numpy')
+    assert not _is_ros('mati_monitor.bag._msgdefs') and not _is_ros('numpy')

@@ -8,10 +8,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mati_monitor.certify.bound import mati_bound
-from mati_monitor.certify.engine import certify, recheck
-from mati_monitor.certify.lmi import LmiProgram, check_numeric, lmi_matrix, prove_exact
-from mati_monitor.certify.model import load_model
+from mati_monitor.certify._bound import mati_bound
+from mati_monitor.certify._engine import certify, recheck
+from mati_monitor.certify._lmi import LmiProgram, check_numeric, lmi_matrix, prove_exact
+from mati_monitor.certify._model import load_model
 
 CONFIG = Path(__file__).resolve().parent.parent / 'config'
 
@@ -109,7 +109,7 @@ def _in_time_unit(model, speed):
     """The same loop with every rate times ``speed`` (time measured in units 1/speed)."""
     from fractions import Fraction
 
-    from mati_monitor.certify.model import LinearNCS
+    from mati_monitor.certify._model import LinearNCS
     ncs, factor = model.loop, Fraction(repr(speed))
     exact = {key: value * factor for key, value in ncs.exact.items()}
     scaled = LinearNCS(ncs.A * speed, ncs.E * speed, ncs.C * speed, ncs.F * speed, exact)
@@ -144,7 +144,7 @@ def test_certificate_json_round_trip(tmp_path, example2):
     model, _ = example2
     cert = certify(model, [0.1])
     path = cert.save(tmp_path / 'cert.json')
-    from mati_monitor.certify.certificate import Certificate
+    from mati_monitor.certify._certificate import Certificate
     loaded = Certificate.load(path)
     assert loaded.model_digest == model.digest
     assert loaded.results[0].improved.mati_s == cert.results[0].improved.mati_s
@@ -168,7 +168,7 @@ def test_cached_header_comes_from_the_model(example2):
 def test_damaged_cache_is_a_cache_miss(example2, tmp_path):
     import json
 
-    from mati_monitor.certify.engine import cache_path, load_or_certify
+    from mati_monitor.certify._engine import cache_path, load_or_certify
     model, _ = example2
     cert, origin = load_or_certify(model, (0.2,), directory=tmp_path)
     assert origin == 'computed'
@@ -188,7 +188,7 @@ def test_damaged_cache_is_a_cache_miss(example2, tmp_path):
 
 
 def test_F_zero_is_proved_exactly():
-    from mati_monitor.certify.model import parse_model
+    from mati_monitor.certify._model import parse_model
     doc = {'ncs': {'A': [[-1.0, 0.0], [0.0, -2.0]], 'E': [[0.5], [0.2]], 'C': [[1.0, 0.5]],
                    'F': [[0.0]]},
            'network': {'nodes': 1, 'protocol': 'sampled-data'}, 'certify': {'delta': 0.1}}
@@ -225,7 +225,7 @@ def test_failed_exact_proof_is_failed_not_numeric(forge):
 
 def test_engine_never_reports_a_point_whose_proof_failed(monkeypatch):
     """When the best k's proof fails, the engine reports the next proved k, or no MATI."""
-    from mati_monitor.certify import engine
+    from mati_monitor.certify import _engine as engine
     model = load_model(CONFIG / 'example2_tod.yaml')
     backend = LmiProgram(model.loop, model.protocol)
     proved_ks = []

@@ -1,22 +1,25 @@
 """Tests of the loop configuration loader and of monitor_for."""
 
 import textwrap
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
 
+from mati_monitor.certify import make_protocol
 from mati_monitor.errors import ConfigError, MatiError
 from mati_monitor.loops import (
     ChannelConfig,
     LoopConfig,
+    decimal_ns,
     is_valid_msg_type,
     is_valid_topic_name,
     load_loops,
-    monitor_for,
     resolve_topics,
     root_topic_name,
 )
 from mati_monitor.monitor import Level, OrderError
+from mati_monitor.plan import LoopPlan, monitor_for, rr_order_for
 from mati_monitor.units import NS_PER_S
 
 REPO = Path(__file__).resolve().parent.parent
@@ -52,11 +55,11 @@ def test_example_loads_with_defaults(cfg_dir, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path.parent)       # model paths follow the file, not the cwd
     (loop,) = load_loops(path)
     assert loop == LoopConfig(
-        name='example2', model_path=cfg_dir / 'example2_tod.yaml', delta=0.1, mati_s=None,
+        name='example2', model_path=cfg_dir / 'example2_tod.yaml', delta=0.1, mati_ns=None,
         warn_ratio=0.8,
         channels=(ChannelConfig('/plant/x1', 'std_msgs/msg/Header', 0, 'header'),
                   ChannelConfig('/plant/x2', None, 1, 'header')),
-        reorder_window_s=0.002)
+        reorder_window_ns=2_000_000)
     assert loop.model_path.is_file()
     assert loop.nodes == (0, 1)
 
@@ -70,7 +73,7 @@ def test_fixed_mati_without_model_and_all_options(tmp_path):
             reorder_window: 0.005
             channels:
               - {topic: relative/name, node: 2, stamp: receive}
-              - {topic: '~/private', node: 0, type: sensor_msgs/msg/JointState}
+              - {topic: '~/private', node: 0, type: sensor_msgs/msg/JointState, stamp: receive}
           - name: second
             mati: 1
             channels: [{topic: /relative/name, node: 0}]
@@ -78,7 +81,8 @@ def test_fixed_mati_without_model_and_all_options(tmp_path):
     first, second = load_loops(str(path))
     assert first.model_path is None and first.delta is None
     assert first.mati_s == 0.25 and first.warn_ratio == 1.0
-    assert first.reorder_window_s == 0.005
+    assert first.reorder_window_s == 0.005 and first.stamp == 'receive'
+    assert first.mati_ns == 250_000_000 and first.reorder_window_ns == 5_000_000
     assert first.channels[0] == ChannelConfig('relative/name', None, 2, 'receive')
     assert first.nodes == (0, 2)
     assert second.mati_s == 1.0 and second.warn_ratio == 0.8
@@ -225,6 +229,18 @@ def test_duplicate_channel_key_is_refused(tmp_path):
         load_loops(path)
 
 
+def _monitor(loop, protocol=None, **kwargs):
+    """The monitor of a configured-MATI loop (100 ms) under ``protocol`` (a name or None)."""
+    proto = None
+    if protocol == 'custom':
+        proto = make_protocol({'lambda': 0.5, 'M_W': 1.0, 'alpha_W': 1.0}, len(loop.nodes))
+    elif protocol is not None:
+        proto = make_protocol(protocol, len(loop.nodes))
+    plan = replace(LoopPlan.fixed(loop, 100_000_000), protocol=proto,
+                   rr_order=rr_order_for(loop, proto))
+    return monitor_for(plan, **kwargs)
+
+
 def test_monitor_for_round_robin_checks_sorted_nodes(tmp_path):
     path = _write(tmp_path, """\
         loops:
@@ -238,7 +254,7 @@ def test_monitor_for_round_robin_checks_sorted_nodes(tmp_path):
               - {topic: /n1, node: 1}
         """)
     (loop,) = load_loops(path)
-    mon = monitor_for(loop, 100_000_000, 'round_robin', error_hold_ns=5)
+    mon = _monitor(loop, 'round_robin', error_hold_ns=5)
     assert mon.settings.rr_order == (0, 1, 2)
     assert mon.settings.warn_ratio == 0.5 and mon.settings.error_hold_ns == 5
     assert mon.settings.reorder_window_ns == 2_000_000
@@ -267,7 +283,8 @@ def test_root_topic_names():
 
 def test_resolve_topics_keeps_the_rest_and_refuses_a_topic_named_twice(tmp_path):
     path = _write(tmp_path, 'loops:\n  - name: lp\n    mati: 0.1\n    channels:\n'
-                            '      - {topic: x, node: 0, type: std_msgs/msg/Header}\n'
+                            '      - {topic: x, node: 0, type: std_msgs/msg/Header, '
+                            'stamp: receive}\n'
                             '      - {topic: ~/y, node: 1, stamp: receive}\n')
     (loop,) = load_loops(path)
     resolved = resolve_topics(loop, lambda name: '/robot/' + name.lstrip('~/'))
@@ -287,7 +304,7 @@ def test_rr_order_sets_the_turn_and_is_validated(tmp_path):
     (loop,) = load_loops(_write(tmp_path, text.format(order='[2, 0, 1]')))
     assert loop.rr_order == (2, 0, 1)
     for protocol in ('RR', None, 'custom'):    # explicit: checked without a model too
-        mon = monitor_for(loop, 100_000_000, protocol)
+        mon = _monitor(loop, protocol)
         assert mon.settings.rr_order == (2, 0, 1)
         events = []
         for i, index in enumerate([2, 0, 1, 2, 0, 1, 0]):   # the last: 2 was due
@@ -298,7 +315,7 @@ def test_rr_order_sets_the_turn_and_is_validated(tmp_path):
             == [(0, 2)]
     with pytest.raises(ConfigError, match='rr_order is given, but the protocol of its model '
                                           'is TOD'):
-        monitor_for(loop, 100_000_000, 'TOD')
+        _monitor(loop, 'TOD')
     for bad in ('[0, 1]', '[0, 1, 1, 2]', '[0, 1, 3]', '2', '[0, true, 2]'):
         with pytest.raises(ConfigError, match=r"loop 'rr': rr_order must list each node of "
                                               r'the channels \[0, 1, 2\] once'):
@@ -309,13 +326,13 @@ def test_monitor_for_other_protocols_skip_the_order_check(tmp_path):
     path = _write(tmp_path, 'loops:\n  - {name: t, mati: 0.1, channels: '
                             '[{topic: /a, node: 0}, {topic: /b, node: 1}]}\n')
     (loop,) = load_loops(path)
-    for protocol in (None, 'TOD', 'sampled-data'):
-        mon = monitor_for(loop, 100_000_000, protocol)
+    for protocol in (None, 'TOD', {'persistent': 3}):
+        mon = _monitor(loop, protocol)
         assert mon.settings.rr_order is None
         assert mon.settings.error_hold_ns == NS_PER_S
-    assert monitor_for(loop, 100_000_000, ' RR ').settings.rr_order == (0, 1)
+    assert _monitor(loop, ' RR ').settings.rr_order == (0, 1)
     with pytest.raises(ConfigError, match='mati_ns'):
-        monitor_for(loop, 0)
+        monitor_for(LoopPlan.fixed(loop, 0))
 
 
 # --------------------------------------------------------------------------------------------
@@ -374,7 +391,7 @@ def test_delay_and_tolerance_keys(tmp_path):
 def test_select_loops():
     from mati_monitor.loops import select_loops
 
-    loops = [LoopConfig(name, None, None, 0.1, 0.8, (ChannelConfig('/a', None, 0),))
+    loops = [LoopConfig(name, None, None, 100_000_000, 0.8, (ChannelConfig('/a', None, 0),))
              for name in ('a', 'b', 'c')]
     assert [loop.name for loop in select_loops(loops, ['c', 'a'])] == ['a', 'c']
     assert select_loops(loops, None) == tuple(loops)
@@ -385,8 +402,6 @@ def test_select_loops():
 def test_monitor_for_a_plan_passes_every_check(tmp_path):
     # One place builds the monitor for the node and replay: the plan's MATI, protocol and
     # certificate checks, the config's delay limit and stamp tolerance.
-    from dataclasses import replace
-
     from mati_monitor.plan import plan_loop
 
     text = ('loops:\n  - name: lp\n    mati: 0.1\n    max_delay_s: 0.005\n'
@@ -397,9 +412,13 @@ def test_monitor_for_a_plan_passes_every_check(tmp_path):
     assert (settings.mati_ns, settings.error_hold_ns) == (100_000_000, 7)
     assert (settings.max_delay_ns, settings.stamp_tolerance_ns) == (5_000_000, 20_000_000)
     assert (settings.persistent_n, settings.h_min_ns, settings.mad_ns) == (None, None, None)
-    certified = replace(plan, persistent_n=3, h_min_s=0.001, mad_s=0.004)
+    certified = replace(plan, protocol=make_protocol({'persistent': 3}, 2),
+                        h_min_ns=1_000_000, mad_ns=4_000_000)
     settings = monitor_for(certified).settings
     assert (settings.persistent_n, settings.h_min_ns, settings.mad_ns) == (3, 1_000_000,
                                                                           4_000_000)
-    with pytest.raises(ConfigError, match='needs the MATI'):
-        monitor_for(plan.config)
+    # A configured mati is the decimal written: 0.1 is 100 000 000 ns, 0.3 is 300 000 000.
+    assert LoopPlan.fixed(replace(plan.config, mati_ns=decimal_ns(0.3))).mati_ns == \
+        300_000_000
+    with pytest.raises(ConfigError, match='no MATI configured'):
+        LoopPlan.fixed(replace(plan.config, mati_ns=None))

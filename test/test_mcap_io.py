@@ -33,7 +33,7 @@ from mati_monitor.bag import (
     open_bag,
     recover,
 )
-from mati_monitor.bag.cdr import header_stamp_ns
+from mati_monitor.bag._cdr import header_stamp_ns
 from mati_monitor.errors import (
     BagError,
     BagNotFoundError,
@@ -502,7 +502,7 @@ def test_recover_never_overwrites_by_default(tmp_path):
 def test_recover_cleans_up_its_temporary_files_on_a_write_failure(tmp_path, monkeypatch):
     import errno
 
-    from mati_monitor.bag import writer
+    from mati_monitor.bag import _writer as writer
 
     source = _write(tmp_path / 'full.mcap', _sample(20))
 

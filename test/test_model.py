@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import yaml
 
-from mati_monitor.certify.model import load_model, ncs_from_plant_controller, parse_model
+from mati_monitor.certify._model import load_model, ncs_from_plant_controller, parse_model
 from mati_monitor.errors import ModelError
 
 RNG = np.random.default_rng(7)

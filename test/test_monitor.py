@@ -91,7 +91,7 @@ def test_monitor_validation():
 
 def test_core_imports_no_ros():
     code = ('import sys, mati_monitor.monitor, mati_monitor.loops, '
-            'mati_monitor.monitor.quantiles; '
+            'mati_monitor.monitor._quantiles; '
             'print([m for m in sys.modules if m.split(".")[0] in '
             '("rclpy", "std_msgs", "diagnostic_msgs", "rosidl_runtime_py")])')
     out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,

@@ -39,8 +39,8 @@ from mati_monitor.monitor import (
     Violation,
     WarnInterval,
 )
-from mati_monitor.monitor import batch as batch_module
-from mati_monitor.monitor.rules import rr_turns
+from mati_monitor.monitor import _batch as batch_module
+from mati_monitor.monitor._rules import rr_turns
 
 T0 = 10_000_000
 

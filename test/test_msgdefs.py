@@ -12,7 +12,7 @@ from rclpy.serialization import serialize_message
 from sensor_msgs.msg import Imu
 from std_msgs.msg import Header
 
-from mati_monitor.bag.msgdefs import (
+from mati_monitor.bag._msgdefs import (
     definition_text,
     dependencies,
     normalize_type,

@@ -6,7 +6,7 @@ from pathlib import Path
 import pytest
 
 from mati_monitor.errors import ConfigError
-from mati_monitor.ros.args import (
+from mati_monitor.ros._args import (
     check_arguments,
     one_line,
     param_source,
@@ -96,7 +96,7 @@ def test_shipped_defaults_resolve_against_the_package_share(tmp_path, monkeypatc
 
 
 def test_log_dir_default_follows_ros_home(monkeypatch):
-    import mati_monitor.ros.params as params
+    import mati_monitor.ros._params as params
 
     monkeypatch.setenv('ROS_HOME', '/data/ros')
     assert params.default_log_dir() == '/data/ros/mati_monitor'
@@ -141,7 +141,7 @@ def test_log_lines_and_status_show_the_same_numbers(tmp_path):
     from mati_monitor.loops import load_loops
     from mati_monitor.monitor import ChannelSpec, LoopMonitor, MonitorSettings, Violation
     from mati_monitor.plan import plan_loop
-    from mati_monitor.ros.eventlog import violation_line
+    from mati_monitor.ros._eventlog import violation_line
 
     path = tmp_path / 'loops.yaml'
     path.write_text('loops:\n  - name: lp\n    mati: 0.0693854\n    channels:\n'

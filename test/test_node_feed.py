@@ -1,10 +1,10 @@
-"""The node's per-message path (mati_monitor.ros.feed) in-process, with rmw-like infos."""
+"""The node's per-message path (mati_monitor.ros._feed) in-process, with rmw-like infos."""
 
 import struct
 
-from mati_monitor.loops import load_loops, monitor_for
-from mati_monitor.plan import plan_loop
-from mati_monitor.ros.feed import LoopState, lost_counts, make_callback, set_single
+from mati_monitor.loops import load_loops
+from mati_monitor.plan import monitor_for, plan_loop
+from mati_monitor.ros._feed import LoopState, lost_counts, make_callback, set_single
 
 T0 = 1_000 * 1_000_000_000
 

@@ -1,7 +1,7 @@
 """The replay and demo pictures (issue 12, "Pictures"): what is drawn, checked on the figure.
 
-The figures are built by :func:`mati_monitor.cli.plots.replay_figure` and
-:func:`~mati_monitor.cli.plots.demo_figure` (what ``--plot`` and ``demo.png`` save), so the
+The figures are built by :func:`mati_monitor.plots.replay_figure` and
+:func:`~mati_monitor.plots.demo_figure` (what ``--plot`` and ``demo.png`` save), so the
 tests look at their artists, not at pixels.
 """
 
@@ -11,10 +11,10 @@ from matplotlib.patches import Rectangle
 from test_replay import BASE, MS, TOPICS, _config
 from test_replay_verdict import _with_status
 
-from mati_monitor.cli.plots import demo_figure, replay_figure
 from mati_monitor.loops import load_loops
 from mati_monitor.plan import plan_loop
-from mati_monitor.replay import replay_bags
+from mati_monitor.plots import demo_figure, replay_figure
+from mati_monitor.replay._replay import replay_bags
 
 
 def _rr_bag(tmp_path):

@@ -9,14 +9,14 @@ import yaml
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mati_monitor.certify.polynomial import (
+from mati_monitor.certify._polynomial import (
     MAX_DEGREE,
     MAX_EXPONENT,
     MAX_TEXT,
     Polynomial,
     parse_expression,
 )
-from mati_monitor.certify.polynomial_loop import (
+from mati_monitor.certify._polynomial_loop import (
     MAX_V_DEGREE,
     PolynomialLoop,
     parse_polynomial_section,
@@ -270,7 +270,7 @@ def _example1_doc(**changes):
 
 
 def test_y_derives_g_and_gives_the_shipped_example1():
-    from mati_monitor.certify.model import load_model, parse_model
+    from mati_monitor.certify._model import load_model, parse_model
     derived = parse_model(_example1_doc())
     shipped = load_model(Path(__file__).resolve().parent.parent / 'config' / 'example1.yaml')
     assert derived.loop.g == shipped.loop.g and derived.digest == shipped.digest
@@ -279,7 +279,7 @@ def test_y_derives_g_and_gives_the_shipped_example1():
 
 
 def test_a_wrong_g_is_refused_naming_the_difference():
-    from mati_monitor.certify.model import parse_model
+    from mati_monitor.certify._model import parse_model
     # The paper's sign slip (NOTES 1.4): H_k written with g = 2x + d x^2 - x^3 - ... .
     with pytest.raises(ModelError, match=r"polynomial\.g\[0\] '2\*x \+ d\*x\*\*2 - x\*\*3 "
                                          r"- 2\*e' is not -\(dy/dx\) f .* g - \(-\(dy/dx\) f\) "
@@ -288,12 +288,12 @@ def test_a_wrong_g_is_refused_naming_the_difference():
 
 
 def test_y_of_two_states_and_errors_in_y_refused():
-    from mati_monitor.certify.model import parse_model
+    from mati_monitor.certify._model import parse_model
     doc = _example1_doc(states=['x', 'z'], f=['-x + z - e', '-z'], y=['x + z**2'],
                         parameters=None, V_degree=2)
     loop = parse_model(doc).loop
     # g = -(f_x + 2 z f_z) = x - z + e + 2 z^2
-    from mati_monitor.certify.polynomial import parse_expression
+    from mati_monitor.certify._polynomial import parse_expression
     assert loop.g[0] == parse_expression('x - z + e + 2*z**2', loop.variables)
     with pytest.raises(ModelError, match=r'y\[0\] depends on the error e'):
         parse_model(_example1_doc(y=['x + e']))

@@ -10,8 +10,8 @@ from fractions import Fraction
 
 import pytest
 
-from mati_monitor.certify.model import parse_model, with_protocol
-from mati_monitor.certify.protocol import is_checked, lambda_upper, make_protocol, persistent
+from mati_monitor.certify._model import parse_model, with_protocol
+from mati_monitor.certify._protocol import is_checked, lambda_upper, make_protocol, persistent
 from mati_monitor.errors import ModelError
 
 

@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mati_monitor.monitor.quantiles import DEFAULT_REL_ERROR, QuantileSketch
+from mati_monitor.monitor._quantiles import DEFAULT_REL_ERROR, QuantileSketch
 
 LEVELS = (0.0, 0.01, 0.25, 0.5, 0.9, 0.99, 1.0)
 # The documented bound, plus float rounding of numpy's own interpolation.

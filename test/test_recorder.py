@@ -23,8 +23,8 @@ from mati_monitor.bag import (
     open_bag,
     prune_logs,
 )
-from mati_monitor.bag import recorder as recorder_module
-from mati_monitor.bag.cdr import header_stamp_ns
+from mati_monitor.bag import _recorder as recorder_module
+from mati_monitor.bag._cdr import header_stamp_ns
 from mati_monitor.errors import ConfigError
 
 T0 = 1_797_197_580_123_000_000  # 2026-12-13T21:33:00.123Z

@@ -17,7 +17,7 @@ import pytest
 from test_mcap_io import _sample, _write
 
 from mati_monitor.bag import EventRecorder, open_bag, recover
-from mati_monitor.bag import writer as writer_module
+from mati_monitor.bag import _writer as writer_module
 from mati_monitor.cli.main import main
 from mati_monitor.errors import BagError
 

@@ -1,6 +1,6 @@
 """``mati replay``: exact verdicts on generated bags, errors, output forms, node agreement.
 
-Bags are written with :class:`~mati_monitor.bag.writer.BagWriter` (or rosbags, for a rosbag2
+Bags are written with :class:`~mati_monitor.bag.BagWriter` (or rosbags, for a rosbag2
 directory) from real CDR bytes of ``rclpy.serialization.serialize_message`` (no rclpy.init),
 with planned stamps, so that every interval, and with it every verdict, is known exactly.
 """
@@ -25,7 +25,7 @@ from mati_monitor.bag import VIOLATION_METADATA, BagWriter, EventRecorder
 from mati_monitor.cli.main import main
 from mati_monitor.loops import load_loops
 from mati_monitor.monitor import Violation
-from mati_monitor.replay import TABLE_VIOLATIONS, json_safe, replay_bags, report_json
+from mati_monitor.replay._replay import TABLE_VIOLATIONS, json_safe, replay_bags, report_json
 from mati_monitor.units import NS_PER_S
 
 MS = 1_000_000
@@ -344,7 +344,7 @@ def test_headerless_type_needs_the_receive_stamp(tmp_path, capsys):
 def test_plots_leave_the_callers_matplotlib_backend_alone(tmp_path):
     # A library must not call matplotlib.use: the caller's backend (here svg) stays selected.
     code = ('import matplotlib; matplotlib.use("svg"); from pathlib import Path; '
-            'from mati_monitor.cli.plots import check_plot_path, plot_replay; '
+            'from mati_monitor.plots import check_plot_path, plot_replay; '
             f'target = Path({str(tmp_path / "empty.png")!r}); check_plot_path(target); '
             'plot_replay([], target); '
             'print(matplotlib.get_backend(), target.read_bytes()[:4] == b"\\x89PNG")')
@@ -368,7 +368,7 @@ def test_plot_is_written_under_a_temporary_name(tmp_path, capsys):
 
 
 def test_unusable_plot_path_is_refused_before_the_work(tmp_path, capsys, monkeypatch):
-    import mati_monitor.cli.replay as replay_module
+    import mati_monitor.cli._replay as replay_module
 
     bag = _write(tmp_path / 'run.mcap', _plan(STEPS))
     blocker = tmp_path / 'a_file'
@@ -543,8 +543,9 @@ def test_mixed_stamp_sources_in_one_loop_are_refused(tmp_path, capsys):
                       '      - {topic: /t/x2, node: 1, stamp: receive}\n')
     code, _, err = _replay(capsys, bag, '--config', config)
     assert code == 2 and 'same stamp source' in err
-    code, _, _ = _replay(capsys, bag, '--config', config, '--stamp', 'header')
-    assert code == 1
+    # Checked once, when the config is parsed: --stamp does not make a mixed loop valid.
+    code, _, err = _replay(capsys, bag, '--config', config, '--stamp', 'header')
+    assert code == 2 and 'same stamp source' in err
 
 
 # ---------------------------------------------------------------- node and replay agree

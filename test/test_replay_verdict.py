@@ -28,10 +28,9 @@ from test_replay import (
 )
 
 from mati_monitor.bag import BagWriter, EventRecorder
-from mati_monitor.certify.display import format_down
 from mati_monitor.cli.main import build_parser, main
 from mati_monitor.monitor import Violation
-from mati_monitor.units import NS_PER_S
+from mati_monitor.units import NS_PER_S, format_down
 
 REPO = Path(__file__).resolve().parent.parent
 

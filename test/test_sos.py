@@ -12,13 +12,13 @@ import yaml
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mati_monitor.certify.bound import mati_bound
-from mati_monitor.certify.exact import L_INFLATION
-from mati_monitor.certify.polynomial import parse_expression
-from mati_monitor.certify.polynomial_loop import parse_polynomial_section
-from mati_monitor.certify.protocol import make_protocol
-from mati_monitor.certify.search import search_k
-from mati_monitor.certify.sos import MAX_VERTICES, SosProgram
+from mati_monitor.certify._bound import mati_bound
+from mati_monitor.certify._exact import L_INFLATION
+from mati_monitor.certify._polynomial import parse_expression
+from mati_monitor.certify._polynomial_loop import parse_polynomial_section
+from mati_monitor.certify._protocol import make_protocol
+from mati_monitor.certify._search import search_k
+from mati_monitor.certify.sos._program import MAX_VERTICES, SosProgram
 from mati_monitor.errors import ModelError
 
 DELTA = 0.1
@@ -253,8 +253,8 @@ def test_linear_loop_table1_baseline(prog2):
 
 
 def test_linear_loop_matches_the_lmi_program(prog2, config_dir):
-    from mati_monitor.certify.lmi import LmiProgram
-    from mati_monitor.certify.model import load_model
+    from mati_monitor.certify._lmi import LmiProgram
+    from mati_monitor.certify._model import load_model
 
     model = load_model(config_dir / 'example2_tod.yaml')
     lmi = LmiProgram(model.loop, model.protocol)

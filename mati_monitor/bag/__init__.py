@@ -1,17 +1,17 @@
 """Bags without ROS: header stamps from CDR bytes, message definitions, MCAP writing, reading,
 recovery and evidence files.
 
-Modules: :mod:`~mati_monitor.bag.cdr` (stamps from raw bytes, the one ``has_header`` rule),
-:mod:`~mati_monitor.bag.msgdefs` (``.msg`` texts as rosbag2 stores them),
-:mod:`~mati_monitor.bag.qos` (``offered_qos_profiles`` metadata),
-:mod:`~mati_monitor.bag.records` (MCAP record layouts and the record walk),
-:mod:`~mati_monitor.bag.mapped` (one memory-mapped file), :mod:`~mati_monitor.bag.reader`,
-:mod:`~mati_monitor.bag.writer`, :mod:`~mati_monitor.bag.salvage`,
-:mod:`~mati_monitor.bag.evidence` (evidence file names, violation records, disk budget) and
-:mod:`~mati_monitor.bag.recorder` (the evidence recorder of one loop).
+Modules: :mod:`~mati_monitor.bag._cdr` (stamps from raw bytes, the one ``has_header`` rule),
+:mod:`~mati_monitor.bag._msgdefs` (``.msg`` texts as rosbag2 stores them),
+:mod:`~mati_monitor.bag._qos` (``offered_qos_profiles`` metadata),
+:mod:`~mati_monitor.bag._records` (MCAP record layouts and the record walk),
+:mod:`~mati_monitor.bag._mapped` (one memory-mapped file), :mod:`~mati_monitor.bag._reader`,
+:mod:`~mati_monitor.bag._writer`, :mod:`~mati_monitor.bag._salvage`,
+:mod:`~mati_monitor.bag._evidence` (evidence file names, violation records, disk budget) and
+:mod:`~mati_monitor.bag._recorder` (the evidence recorder of one loop).
 """
 
-from mati_monitor.bag.cdr import (
+from mati_monitor.bag._cdr import (
     STAMP_BYTES,
     MalformedMessageError,
     has_header,
@@ -20,7 +20,7 @@ from mati_monitor.bag.cdr import (
     header_stamps_ns,
     starts_with_header,
 )
-from mati_monitor.bag.evidence import (
+from mati_monitor.bag._evidence import (
     EVENT_METADATA,
     STATUS_TOPIC,
     STATUS_TYPE,
@@ -29,11 +29,11 @@ from mati_monitor.bag.evidence import (
     event_file_name,
     prune_logs,
 )
-from mati_monitor.bag.msgdefs import ROS2MSG, definition_text, normalize_type, root_definition
-from mati_monitor.bag.qos import OfferedQos, offered_qos_yaml, qos_profiles_yaml
-from mati_monitor.bag.reader import Arrivals, Bag, RawMessage, TopicInfo, open_bag
-from mati_monitor.bag.recorder import RECORD_MODES, EventRecorder
-from mati_monitor.bag.records import (
+from mati_monitor.bag._msgdefs import ROS2MSG, definition_text, normalize_type, root_definition
+from mati_monitor.bag._qos import OfferedQos, offered_qos_yaml, qos_profiles_yaml
+from mati_monitor.bag._reader import Arrivals, Bag, RawMessage, TopicInfo, open_bag
+from mati_monitor.bag._recorder import RECORD_MODES, EventRecorder
+from mati_monitor.bag._records import (
     LIBRARY,
     MESSAGE_ENCODING,
     PART_SUFFIX,
@@ -41,8 +41,8 @@ from mati_monitor.bag.records import (
     SCHEMA_ENCODING,
     Opcode,
 )
-from mati_monitor.bag.salvage import RecoverResult, recover
-from mati_monitor.bag.writer import BagWriter, SplitWriter
+from mati_monitor.bag._salvage import RecoverResult, recover
+from mati_monitor.bag._writer import BagWriter, SplitWriter
 
 __all__ = [
     # cdr

@@ -1,52 +1,98 @@
 """Certification of the MATI: models, protocols, the bound, back ends, certificates.
 
-- :mod:`~mati_monitor.certify.model`, :mod:`~mati_monitor.certify.polynomial_loop`,
-  :mod:`~mati_monitor.certify.protocol`: what is certified (model files, loops, protocols);
-- :mod:`~mati_monitor.certify.polynomial`: exact polynomials and the expression parser;
-- :mod:`~mati_monitor.certify.bound`: the MATI bound of eq. ``eq_bound``;
-- :mod:`~mati_monitor.certify.point`: :class:`KPoint` and :class:`Verified`;
-- :mod:`~mati_monitor.certify.backend`: the back-end interface and :func:`backend_for`;
-- :mod:`~mati_monitor.certify.lmi` (linear) and :mod:`~mati_monitor.certify.sos` with
-  ``sos_basis``, ``sos_exact``, ``sos_grid`` (polynomial): the back ends;
-- :mod:`~mati_monitor.certify.exact`: exact rational arithmetic both back ends share;
-- :mod:`~mati_monitor.certify.search`: the search over k;
-- :mod:`~mati_monitor.certify.engine`, :mod:`~mati_monitor.certify.certificate`: certify,
-  recheck and cache certificates;
-- :mod:`~mati_monitor.certify.discrete` (with ``discrete_families``, ``discrete_proof``,
-  ``expm_bounds``): the second certificate for linear loops (issue 11);
-  :mod:`~mati_monitor.certify.discrete_store` caches and rechecks it and picks the best of the
-  two; :mod:`~mati_monitor.certify.methods`: ``certify.method``, ``h_min``, ``mad``.
+The face of the package (code outside ``certify/`` imports only from here):
 
-:class:`LmiProgram` and :class:`SosProgram` are loaded on first use (they import cvxpy), so
-that the node and replay, which only read cached certificates, start without it.
+- what is certified: model files (``_model``), polynomial loops and expressions
+  (``_polynomial_loop``, ``_polynomial``), protocols (``_protocol``);
+- the paper's method: the bound of eq. ``eq_bound`` (``_bound``), the back-end interface
+  (``_backend``, with the solver call in ``_solver``), the LMI (``_lmi``) and SOS
+  (:mod:`mati_monitor.certify.sos`) back ends, the search over k (``_search``), the engine
+  and its certificate files (``_engine``, ``_certificate``);
+- the exact discretisation: :mod:`mati_monitor.certify.discrete`;
+- which certificates a loop is monitored against: :func:`certify_loop` (``_select``).
+
+:class:`LmiProgram`, :class:`SosProgram` and the discrete method are loaded on first use
+(they import cvxpy and scipy.linalg), so that the node and replay, which only read cached
+certificates, start without them.
 """
 
 from typing import Any
 
-from mati_monitor.certify.backend import Backend, backend_for
-from mati_monitor.certify.bound import mati_bound
-from mati_monitor.certify.certificate import Certificate, DeltaResult
-from mati_monitor.certify.engine import certify, load_or_certify, recheck, require
-from mati_monitor.certify.methods import CertifyMethod, with_certify_inputs
-from mati_monitor.certify.model import LinearNCS, Model, load_model, parse_model, with_protocol
-from mati_monitor.certify.point import KPoint, Verified
-from mati_monitor.certify.polynomial import Polynomial
-from mati_monitor.certify.polynomial_loop import PolynomialLoop
-from mati_monitor.certify.protocol import Protocol, is_checked, make_protocol, persistent
-from mati_monitor.certify.search import SearchResult, search_k
+from mati_monitor.certify._backend import Backend, backend_for
+from mati_monitor.certify._bound import mati_bound
+from mati_monitor.certify._certificate import (
+    Certificate,
+    DeltaResult,
+    cache_dir,
+    versions,
+    weakest_verification,
+)
+from mati_monitor.certify._display import discrete_lines
+from mati_monitor.certify._engine import (
+    DEFAULT_MAX_SOLVES,
+    DEFAULT_STEP,
+    cache_path,
+    certify,
+    load_or_certify,
+    recheck,
+    require,
+)
+from mati_monitor.certify._methods import CertifyMethod, discrete_support, with_certify_inputs
+from mati_monitor.certify._model import (
+    LinearNCS,
+    Model,
+    load_model,
+    ncs_from_plant_controller,
+    parse_model,
+    with_protocol,
+)
+from mati_monitor.certify._point import KPoint, Verified
+from mati_monitor.certify._polynomial import Polynomial, parse_expression
+from mati_monitor.certify._polynomial_loop import PolynomialLoop
+from mati_monitor.certify._protocol import (
+    Protocol,
+    ProtocolName,
+    is_checked,
+    make_protocol,
+    persistent,
+)
+from mati_monitor.certify._search import SearchResult, search_k
+from mati_monitor.certify._select import (
+    DISCRETE,
+    PAPER,
+    PERSISTENCE_SPAN,
+    Best,
+    Bound,
+    Method,
+    Selection,
+    best_of,
+    best_point,
+    certified_ns,
+    certify_loop,
+    persistence_bounds,
+    wanted,
+)
 
-__all__ = ['Backend', 'backend_for', 'mati_bound', 'Certificate', 'DeltaResult', 'certify',
-           'load_or_certify', 'recheck', 'require', 'LinearNCS', 'Model', 'load_model',
-           'parse_model', 'KPoint', 'Verified', 'Polynomial', 'PolynomialLoop', 'Protocol',
-           'make_protocol', 'persistent', 'is_checked', 'with_protocol', 'SearchResult',
-           'search_k', 'LmiProgram', 'SosProgram', 'CertifyMethod', 'with_certify_inputs',
-           'certify_discrete', 'DiscreteResult', 'load_or_certify_discrete', 'best_of']
+__all__ = ['Backend', 'backend_for', 'mati_bound', 'Certificate', 'DeltaResult', 'cache_dir',
+           'versions', 'weakest_verification', 'discrete_lines', 'certify', 'load_or_certify',
+           'recheck', 'require', 'cache_path', 'DEFAULT_STEP', 'DEFAULT_MAX_SOLVES',
+           'CertifyMethod', 'discrete_support', 'with_certify_inputs', 'LinearNCS', 'Model',
+           'load_model', 'parse_model', 'ncs_from_plant_controller', 'with_protocol', 'KPoint',
+           'Verified', 'Polynomial', 'parse_expression', 'PolynomialLoop', 'Protocol',
+           'ProtocolName', 'make_protocol', 'persistent', 'is_checked', 'SearchResult',
+           'search_k', 'Method', 'Bound', 'Best', 'Selection', 'certify_loop', 'best_of',
+           'best_point', 'wanted', 'certified_ns', 'persistence_bounds', 'PERSISTENCE_SPAN',
+           'PAPER', 'DISCRETE',
+           # loaded on first use
+           'LmiProgram', 'SosProgram', 'certify_discrete', 'DiscreteResult', 'DiscretePoint',
+           'load_or_certify_discrete', 'constant_interval_limit', 'inputs_for',
+           'DEFAULT_TIME_BUDGET_S']
 
-_LAZY = {'LmiProgram': 'mati_monitor.certify.lmi', 'SosProgram': 'mati_monitor.certify.sos',
-         'certify_discrete': 'mati_monitor.certify.discrete',
-         'DiscreteResult': 'mati_monitor.certify.discrete',
-         'load_or_certify_discrete': 'mati_monitor.certify.discrete_store',
-         'best_of': 'mati_monitor.certify.discrete_store'}
+_DISCRETE = 'mati_monitor.certify.discrete'
+_LAZY = {'LmiProgram': 'mati_monitor.certify._lmi', 'SosProgram': 'mati_monitor.certify.sos',
+         **{name: _DISCRETE for name in ('certify_discrete', 'DiscreteResult', 'DiscretePoint',
+                                         'load_or_certify_discrete', 'constant_interval_limit',
+                                         'inputs_for', 'DEFAULT_TIME_BUDGET_S')}}
 
 
 def __getattr__(name: str) -> Any:

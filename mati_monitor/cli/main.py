@@ -8,7 +8,7 @@ of ros2cli; the first paragraph of the module's docstring is the verb's descript
 ======  ===============================================================
 code    meaning
 ======  ===============================================================
-0       success (``replay``: OK, see :mod:`mati_monitor.replay_report`)
+0       success (``replay``: OK, see :mod:`mati_monitor.replay._report`)
 1       ``replay``: NOT OK (a violation, a broken assumption, an unconfirmed live record)
 2       bad input: missing/malformed file or option, infeasible certificate
 130     interrupted (SIGINT)
@@ -36,11 +36,11 @@ class _Parser(argparse.ArgumentParser):
 # run(args) -> int, and imports its heavy dependencies (solvers, rclpy, matplotlib) in run, so
 # that building the parser stays fast and free of ROS.
 _SUBCOMMANDS = (
-    ('certify', 'mati_monitor.cli.certify', 'certify the MATI of a model file'),
-    ('replay', 'mati_monitor.cli.replay', 'check recorded bags against the certified MATI'),
-    ('recover', 'mati_monitor.cli.recover', 'repair an MCAP file left without a footer'),
-    ('demo', 'mati_monitor.cli.demo', 'run a networked loop over ROS 2 with the monitor'),
-    ('fleet', 'mati_monitor.cli.fleet', 'check many bags in parallel, each on its own'),
+    ('certify', 'mati_monitor.cli._certify', 'certify the MATI of a model file'),
+    ('replay', 'mati_monitor.cli._replay', 'check recorded bags against the certified MATI'),
+    ('recover', 'mati_monitor.cli._recover', 'repair an MCAP file left without a footer'),
+    ('demo', 'mati_monitor.cli._demo', 'run a networked loop over ROS 2 with the monitor'),
+    ('fleet', 'mati_monitor.cli._fleet', 'check many bags in parallel, each on its own'),
 )
 
 

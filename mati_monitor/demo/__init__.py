@@ -1,26 +1,27 @@
 """``mati demo``: a networked loop over ROS 2 with the monitor watching it.
 
-- :mod:`~mati_monitor.demo.schedule`: the network's seeded schedule, the protocol, the plant
+- :mod:`~mati_monitor.demo._schedule`: the network's seeded schedule, the protocol, the plant
   (pure, no ROS),
 - :mod:`~mati_monitor.demo.nodes`: the plant, network and controller ROS nodes
   (``python -m mati_monitor.demo.nodes ROLE``),
-- :mod:`~mati_monitor.demo.supervise`: starting and watching the processes,
-- :mod:`~mati_monitor.demo.analysis`: ground truth against the monitor's verdicts, the summary.
+- :mod:`~mati_monitor.demo._supervise`: starting and watching the processes,
+- :mod:`~mati_monitor.demo._analysis`: ground truth against the monitor's verdicts, the summary.
 
 Importing this package does not import rclpy (nor :mod:`~mati_monitor.demo.nodes`).
 """
 
-from mati_monitor.demo.analysis import DemoResult, LoopView, analyse, print_summary
-from mati_monitor.demo.schedule import (
+from mati_monitor.demo._analysis import DemoResult, LoopView, analyse, print_summary
+from mati_monitor.demo._schedule import (
     BAND_NS,
+    DEFAULT_DURATION_S,
     ScheduleSettings,
     TransmissionSchedule,
     choose_node,
     rk4_step,
     static_feedback,
 )
-from mati_monitor.demo.supervise import PROTOCOLS, demo_config, format_table, run_demo
+from mati_monitor.demo._supervise import PROTOCOLS, demo_config, format_table, run_demo
 
-__all__ = ['BAND_NS', 'ScheduleSettings', 'TransmissionSchedule', 'choose_node', 'rk4_step',
-           'static_feedback', 'DemoResult', 'LoopView', 'analyse', 'print_summary',
-           'PROTOCOLS', 'demo_config', 'format_table', 'run_demo']
+__all__ = ['BAND_NS', 'DEFAULT_DURATION_S', 'ScheduleSettings', 'TransmissionSchedule',
+           'choose_node', 'rk4_step', 'static_feedback', 'DemoResult', 'LoopView', 'analyse',
+           'print_summary', 'PROTOCOLS', 'demo_config', 'format_table', 'run_demo']

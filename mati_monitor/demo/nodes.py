@@ -11,7 +11,7 @@ cross the network):
   its initial state until the first control value arrives, so that the open-loop unstable
   plant does not drift while the others start.
 - **network** keeps the newest sample of each node, and at the instants of a seeded
-  :class:`~mati_monitor.demo.schedule.TransmissionSchedule` transmits one node (TOD: the
+  :class:`~mati_monitor.demo.TransmissionSchedule` transmits one node (TOD: the
   largest error ``|y_i - y_hat_i|``; RR: in turn) as a PointStamped on its ``/ncs`` topic,
   stamped with the transmission time. It logs every transmission to a CSV file (the ground
   truth the demo compares the monitor's verdicts with).
@@ -35,8 +35,8 @@ from pathlib import Path
 
 import numpy as np
 
-from mati_monitor.certify.model import load_model
-from mati_monitor.demo.schedule import (
+from mati_monitor.certify import load_model
+from mati_monitor.demo._schedule import (
     ScheduleSettings,
     TransmissionSchedule,
     choose_node,

@@ -1,22 +1,22 @@
 """The pure interval monitor of a loop (no ROS): events, settings, scalar and vectorised paths.
 
-- :mod:`~mati_monitor.monitor.events`: levels, events, status and snapshot records;
-- :mod:`~mati_monitor.monitor.settings`: :class:`MonitorSettings`, the channels;
-- :mod:`~mati_monitor.monitor.rules`: the elementwise rules both paths call;
-- :mod:`~mati_monitor.monitor.checks`: the per-event checks (classify, count, latch) both
+- :mod:`~mati_monitor.monitor._events`: levels, events, status and snapshot records;
+- :mod:`~mati_monitor.monitor._settings`: :class:`MonitorSettings`, the channels;
+- :mod:`~mati_monitor.monitor._rules`: the elementwise rules both paths call;
+- :mod:`~mati_monitor.monitor._checks`: the per-event checks (classify, count, latch) both
   paths call;
-- :mod:`~mati_monitor.monitor.core`: :class:`LoopMonitor` and its per-message path;
-- :mod:`~mati_monitor.monitor.report`: its status and snapshot;
-- :mod:`~mati_monitor.monitor.batch`: its vectorised path (``observe_many``), with
-  :mod:`~mati_monitor.monitor.arrays` (transmissions and their checks over released
+- :mod:`~mati_monitor.monitor._core`: :class:`LoopMonitor` and its per-message path;
+- :mod:`~mati_monitor.monitor._report`: its status and snapshot;
+- :mod:`~mati_monitor.monitor._batch`: its vectorised path (``observe_many``), with
+  :mod:`~mati_monitor.monitor._arrays` (transmissions and their checks over released
   operations, written once for both vectorised paths) and
-  :mod:`~mati_monitor.monitor.window` (the reorder buffer);
-- :mod:`~mati_monitor.monitor.text`: the status message;
-- :mod:`~mati_monitor.monitor.quantiles`: the interval statistics in bounded memory.
+  :mod:`~mati_monitor.monitor._window` (the reorder buffer);
+- :mod:`~mati_monitor.monitor._text`: the status message;
+- :mod:`~mati_monitor.monitor._quantiles`: the interval statistics in bounded memory.
 """
 
-from mati_monitor.monitor.core import LoopMonitor
-from mati_monitor.monitor.events import (
+from mati_monitor.monitor._core import LoopMonitor
+from mati_monitor.monitor._events import (
     ChannelSnapshot,
     ChannelStatus,
     DelayExceeded,
@@ -33,8 +33,8 @@ from mati_monitor.monitor.events import (
     Violation,
     WarnInterval,
 )
-from mati_monitor.monitor.quantiles import QuantileSketch, SketchSnapshot
-from mati_monitor.monitor.settings import ChannelLike, ChannelSpec, MonitorSettings
+from mati_monitor.monitor._quantiles import QuantileSketch, SketchSnapshot
+from mati_monitor.monitor._settings import ChannelLike, ChannelSpec, MonitorSettings
 
 __all__ = [
     'Level', 'MonitorSettings', 'ChannelSpec', 'ChannelLike',

@@ -19,7 +19,7 @@ def __getattr__(name: str):
 
         return main
     if name == 'MatiMonitorNode':
-        from mati_monitor.ros.monitor_node import MatiMonitorNode
+        from mati_monitor.ros._monitor_node import MatiMonitorNode
 
         return MatiMonitorNode
     raise AttributeError(f'module {__name__!r} has no attribute {name!r}')

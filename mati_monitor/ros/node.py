@@ -4,7 +4,7 @@ Run it as ``mati_monitor --ros-args -p config:=loops.yaml`` (console script),
 ``python -m mati_monitor.ros.node``, ``ros2 run mati_monitor mati_monitor --ros-args
 --params-file config/params.yaml`` or with ``launch/mati_monitor.launch.py`` on a full ROS
 install. Exit codes: 0 after SIGINT/SIGTERM/SIGHUP, 2 for a bad configuration (one line, no
-traceback). The node itself is :class:`mati_monitor.ros.monitor_node.MatiMonitorNode`.
+traceback). The node itself is :class:`mati_monitor.ros.MatiMonitorNode`.
 
 This module imports nothing heavy at its top: rclpy, numpy and the certifier are imported by
 :func:`main` once its signal handlers are in place, since on a loaded machine importing them
@@ -14,8 +14,8 @@ takes a second or more, and a Ctrl-C then must end the start-up as cleanly as la
 import sys
 
 from mati_monitor.errors import EXIT_OK, EXIT_USAGE, MatiError
-from mati_monitor.ros.args import check_arguments, one_line
-from mati_monitor.ros.shutdown import ignore_further_signals, install_handlers, set_starting
+from mati_monitor.ros._args import check_arguments, one_line
+from mati_monitor.ros._shutdown import ignore_further_signals, install_handlers, set_starting
 
 __all__ = ['main']
 
@@ -46,7 +46,7 @@ def main(args=None) -> int:
         from rclpy.executors import ExternalShutdownException
         from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 
-        from mati_monitor.ros.monitor_node import MatiMonitorNode
+        from mati_monitor.ros._monitor_node import MatiMonitorNode
     except KeyboardInterrupt:
         ignore_further_signals()
         return EXIT_OK

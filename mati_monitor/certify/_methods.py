@@ -1,0 +1,101 @@
+"""How a loop is certified: ``certify.method``, ``h_min`` and ``mad`` of a model file (issue 11).
+
+``method: best`` (default) certifies with both the paper's method (Hertneck & Allgower 2021,
+:mod:`mati_monitor.certify._engine`) and, where it applies, the exact discretisation
+(:mod:`mati_monitor.certify.discrete._problem`), and uses the larger verified MATI; ``paper`` and
+``discrete`` use one. ``h_min`` is the smallest interval the discrete certificate covers where
+it needs one (round robin, delays; default: ``discrete.H_MIN_FRACTION`` of the
+constant-interval limit); ``mad`` lists maximum allowable delays, one discrete MATI each (a
+MATI-MAD trade-off curve; only sampled data, the one case the discrete method lifts delays
+for). Kept free of numpy/scipy imports: the model parser uses it.
+"""
+
+from dataclasses import replace
+from enum import StrEnum
+
+from mati_monitor.errors import ModelError, finite_number, shown
+
+__all__ = ['CertifyMethod', 'certify_inputs', 'discrete_support', 'with_certify_inputs']
+
+
+class CertifyMethod(StrEnum):
+    """``certify.method`` of a model file (issue 11)."""
+
+    BEST = 'best'
+    PAPER = 'paper'
+    DISCRETE = 'discrete'
+
+
+def certify_inputs(certify: dict, where: str) -> tuple[CertifyMethod, float | None,
+                                                        tuple[float, ...]]:
+    """Parse ``certify.method``, ``h_min`` and ``mad`` of a model file (one-line errors)."""
+    method = certify.get('method', 'best')
+    try:
+        method = CertifyMethod(method)
+    except ValueError:
+        raise ModelError(f'{where}: certify.method must be best, paper or discrete, found '
+                         f'{shown(method)}') from None
+    h_min = certify.get('h_min')
+    if h_min is not None:
+        number = finite_number(h_min)
+        if number is None or number <= 0:
+            raise ModelError(f'{where}: certify.h_min must be a number > 0 (seconds) or null, '
+                             f'found {shown(h_min)}')
+        h_min = number
+    raw = certify.get('mad', [0.0])
+    values = raw if isinstance(raw, list) else [raw]
+    mads = []
+    for v in values:
+        number = finite_number(v)
+        if number is None or number < 0:
+            raise ModelError(f'{where}: certify.mad must be a number >= 0 (seconds) or a list '
+                             f'of them, found {shown(v)}')
+        mads.append(number)
+    if not mads or len(set(mads)) != len(mads):
+        raise ModelError(f'{where}: certify.mad must list distinct delays, found {shown(raw)}')
+    return method, h_min, tuple(mads)
+
+
+def discrete_support(model) -> str | None:
+    """Why the discrete method does not apply to a model (None: it applies).
+
+    It covers linear loops under sampled data (also one node under RR or TOD, which is sampled
+    data) and round robin (:class:`mati_monitor.certify.discrete.DiscreteProblem`); TOD with
+    several nodes, persistent N, custom protocols and polynomial loops keep the paper's method.
+    """
+    if model.kind != 'linear':
+        return "polynomial loops keep the paper's method (SOS)"
+    name = model.protocol.name
+    if name == 'sampled-data' or (len(model.nodes) == 1 and name in ('TOD', 'RR')) or \
+            name == 'RR':
+        return None
+    return f'protocol {name} is not covered by the discrete method (sampled-data and RR are)'
+
+
+def with_certify_inputs(model, method: 'CertifyMethod | str | None' = None,
+                        h_min_s: float | None = None,
+                        mad_s: 'tuple[float, ...] | None' = None):
+    """The model with other ``certify.method``/``h_min``/``mad`` (the CLI's overrides), checked.
+
+    Raises
+    ------
+    ModelError
+        ``method: discrete`` where the discrete method does not apply, or a MAD > 0 where no
+        method certifies delays (only the discrete one does, for sampled data).
+    """
+    method = model.method if method is None else CertifyMethod(method)
+    h_min_s = model.h_min_s if h_min_s is None else float(h_min_s)
+    mad_s = model.mad_s if mad_s is None else tuple(float(d) for d in mad_s)
+    reason = discrete_support(model)
+    where = model.source
+    if method is CertifyMethod.DISCRETE and reason is not None:
+        raise ModelError(f'{where}: certify.method discrete does not apply: {reason}')
+    if any(d > 0.0 for d in mad_s):
+        if method is CertifyMethod.PAPER:
+            raise ModelError(f"{where}: certify.mad > 0 needs the discrete method (the paper's "
+                             'method certifies no delay); use method best or discrete')
+        if reason is not None or model.protocol.name == 'RR' and len(model.nodes) > 1:
+            raise ModelError(f'{where}: certify.mad > 0: delays are certified by the discrete '
+                             'method for linear sampled-data loops only')
+    return replace(model, method=method, h_min_s=h_min_s, mad_s=mad_s)
+

@@ -1,0 +1,44 @@
+"""The second certificate for linear loops: the exact discretisation (NOTES 1.7).
+
+- ``_problem``: :class:`DiscreteProblem` (the loop's maps), :func:`certify_discrete` (the
+  search over h_max), :func:`constant_interval_limit`;
+- ``_families``: the matrix families and their between-grid-point bounds;
+- ``_proof``: corners, one SDP, recheck, refinement (a proof over the continuum);
+- ``_expm_bounds``: bounds of the matrix exponential the proof uses;
+- ``_store``: the cache, rechecked on load.
+
+Importing it loads scipy.linalg; :mod:`mati_monitor.certify` loads it on first use.
+"""
+
+from mati_monitor.certify.discrete._expm_bounds import single_blas_thread
+from mati_monitor.certify.discrete._families import Cell
+from mati_monitor.certify.discrete._problem import (
+    H_MIN_FRACTION,
+    SEARCH_REL_TOL,
+    DiscreteNotSupportedError,
+    DiscretePoint,
+    DiscreteProblem,
+    DiscreteResult,
+    certify_discrete,
+    constant_interval_limit,
+    networked_signal_map,
+)
+from mati_monitor.certify.discrete._proof import Proof, covers, prove_family, recheck
+from mati_monitor.certify.discrete._store import (
+    DEFAULT_TIME_BUDGET_S,
+    FORMAT,
+    DiscreteInputs,
+    discrete_cache_path,
+    inputs_for,
+    load_or_certify_discrete,
+    recheck_result,
+    result_from_json,
+    result_to_json,
+)
+
+__all__ = ['DiscreteNotSupportedError', 'DiscretePoint', 'DiscreteResult', 'DiscreteProblem',
+           'certify_discrete', 'constant_interval_limit', 'networked_signal_map',
+           'H_MIN_FRACTION', 'SEARCH_REL_TOL', 'Cell', 'Proof', 'prove_family', 'recheck',
+           'covers', 'single_blas_thread', 'DiscreteInputs', 'inputs_for',
+           'load_or_certify_discrete', 'discrete_cache_path', 'result_to_json',
+           'result_from_json', 'recheck_result', 'DEFAULT_TIME_BUDGET_S', 'FORMAT']

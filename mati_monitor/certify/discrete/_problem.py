@@ -1,0 +1,461 @@
+r"""A second MATI certificate for linear loops: the exact discretisation (issue 11, NOTES 1.7).
+
+Between transmissions a linear NCS flows with :math:`\bar A = [A, E; C, F]` on
+:math:`\xi = (x, e)` (eq. ``eq_sys_lin``); a transmission of node :math:`s` resets its part of
+:math:`e` (:math:`J_s`). So the state after transmissions obeys
+:math:`\xi_{k+1} = J_{s_k} e^{\bar A h_k}\xi_k`, and a quadratic Lyapunov function of this
+switched linear system that decreases for every interval in a range certifies every interval
+sequence in that range (Donkers et al. 2011; Fujioka 2009). Supported here:
+
+- sampled data (one node, :math:`e = 0` after a transmission), every :math:`h \in (0, h_{\max}]`
+  (no minimum interval);
+- round robin in a given order, :math:`h \in [h_{\min}, h_{\max}]` (the map at :math:`h = 0` is
+  a projection, so the certificate needs :math:`h_{\min} > 0`);
+- sampled data with a delay :math:`0 \le d \le \min(h, d_{\max})` on the lifted state
+  :math:`(x_k, \hat y_{k-1})`, :math:`h \in [h_{\min}, h_{\max}]`; one point per MAD of
+  ``mad_s`` (a MATI-MAD trade-off curve).
+
+TOD, persistent N and custom protocols raise :class:`DiscreteNotSupportedError` (the caller
+keeps the paper's method); so do polynomial loops.
+
+The proof (:mod:`mati_monitor.certify.discrete._proof`) is over the continuum of intervals
+(and delays), not over grid points: the conditions are solved at cell corners, rechecked in
+numpy from the returned :math:`P` alone, and extended to each whole cell by a bound on the
+condition's second derivative (:mod:`mati_monitor.certify.discrete._families`); failing cells
+are refined up to a cap. The MATI is the largest :math:`h_{\max}` so proven, found by
+bisection below the constant-interval limit (:func:`constant_interval_limit`: the first
+constant interval at which the cycle map's spectral radius reaches 1; a certificate at or
+above it would be wrong). The program runs in the time unit :math:`1/\omega`, :math:`\omega` a
+power of two near :math:`\|\bar A\|` (as :mod:`mati_monitor.certify._lmi`), so that the
+mapping back of every interval is exact; the reported MATI is the proven float.
+
+References
+----------
+.. [1] M. C. F. Donkers, W. P. M. H. Heemels, N. van de Wouw and L. Hetel, "Stability
+   analysis of networked control systems using a switched linear systems approach",
+   IEEE TAC 56(9), 2011.
+.. [2] H. Fujioka, "Stability analysis of systems with aperiodic sample-and-hold devices",
+   Automatica 45(3), 2009.
+.. [3] G. C. Walsh, H. Ye and L. G. Bushnell, "Stability analysis of networked control
+   systems", IEEE TCST 10(3), 2002 (the batch reactor, ``config/batch_reactor_*.yaml``).
+"""
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from scipy.linalg import expm
+
+from mati_monitor.certify._exact import power_of_two_near
+from mati_monitor.certify._model import Model
+from mati_monitor.certify._point import Verified
+from mati_monitor.certify.discrete._expm_bounds import single_blas_thread
+from mati_monitor.certify.discrete._families import DelayFamily, RoundRobinFamily, SampledFamily
+from mati_monitor.certify.discrete._proof import Proof, covers, prove_family, recheck
+from mati_monitor.errors import CertificationError
+
+__all__ = ['DiscreteNotSupportedError', 'DiscretePoint', 'DiscreteResult', 'DiscreteProblem',
+           'certify_discrete', 'constant_interval_limit', 'networked_signal_map',
+           'H_MIN_FRACTION', 'SEARCH_REL_TOL']
+
+#: Default h_min (round robin, and sampled data with a delay) as a fraction of the
+#: constant-interval limit, which is known before the search: 1/64 gives 1.03 ms for the
+#: batch reactor with RR (issue 11's target uses 1 ms), and costs the MATI nothing measurable.
+H_MIN_FRACTION = 1.0 / 64.0
+#: The bisection on h_max stops when the gap between proven and unproven is below this
+#: fraction of the proven value (the reported MATI is the proven end, never the other).
+SEARCH_REL_TOL = 1e-2
+#: First trial as a fraction of the search's upper bound (the limit); then this ladder down.
+SEARCH_LADDER = (0.98, 0.95, 0.9, 0.75, 0.5, 0.25, 0.1)
+#: Scan of the constant-interval limit: step in the program's time unit, and its range.
+LIMIT_STEP = 1.0 / 128.0
+LIMIT_RANGE = 64.0
+#: Relative tolerance when recovering Y = -C A^{-1} for a model given directly as an NCS.
+Y_TOLERANCE = 1e-9
+
+
+class DiscreteNotSupportedError(CertificationError):
+    """The discrete method does not apply to this loop or protocol (the caller falls back)."""
+
+
+@dataclass(frozen=True)
+class DiscretePoint:
+    """One point of the discrete certificate: the MATI proven for one MAD.
+
+    Attributes
+    ----------
+    mad_s : float
+        Largest delay certified (0: no delay).
+    mati_s : float
+        Largest interval h_max proven (0 when ``verified`` is failed).
+    h_min_s : float
+        Smallest interval of the certified range (0: none needed).
+    verified : Verified
+        ``NUMERIC`` (float recheck with proven margins) or ``FAILED``.
+    grid_points : int
+        Corner conditions (corners x modes) of the proof.
+    rounds : int
+        SDP solves of the final proof.
+    seconds : float
+        Wall time of this point's search.
+    status : str
+        Solver status of the proof, or why no proof was found.
+    certificate : dict
+        ``{'P': [...], 'cells': [[piece, h0, h1, s0, s1], ...], 'time_scale': omega}``
+        (program time unit) for :func:`DiscreteProblem.recheck`.
+    """
+
+    mad_s: float
+    mati_s: float
+    h_min_s: float
+    verified: Verified
+    grid_points: int
+    rounds: int
+    seconds: float
+    status: str
+    certificate: dict = field(repr=False, compare=False, default_factory=dict)
+
+    def as_dict(self) -> dict[str, Any]:
+        """Return the issue's JSON point ``{'mad': .., 'mati': .., 'verified': ..}`` (and the
+        point's own ``'h_min'``: 0 for sampled data without delay)."""
+        return {'mad': self.mad_s, 'mati': self.mati_s, 'verified': str(self.verified),
+                'h_min': self.h_min_s}
+
+
+@dataclass(frozen=True)
+class DiscreteResult:
+    """The discrete certificate of one loop (``method = 'discrete'``).
+
+    Attributes
+    ----------
+    protocol : str
+        ``'sampled-data'`` or ``'RR'``.
+    rr_order : tuple of int or None
+        The round-robin order certified.
+    limit_s : float or None
+        The constant-interval limit (an upper bound of every MATI; None if none was found
+        below the scan's range).
+    points : tuple of DiscretePoint
+        One per MAD, in the order asked.
+    method : str
+        ``'discrete'``.
+    """
+
+    protocol: str
+    rr_order: tuple[int, ...] | None
+    limit_s: float | None
+    points: tuple[DiscretePoint, ...]
+    method: str = 'discrete'
+
+    @property
+    def h_min_s(self) -> float:
+        """The h_min the monitor must check: the largest of the points' (safe for all)."""
+        return max((p.h_min_s for p in self.points), default=0.0)
+
+    def as_dict(self) -> dict[str, Any]:
+        """Return the issue's ``"discrete"`` JSON: ``{'h_min': .., 'points': [...]}``."""
+        return {'h_min': self.h_min_s, 'points': [p.as_dict() for p in self.points]}
+
+
+def networked_signal_map(model: Model) -> np.ndarray:
+    r"""Return :math:`Y` with :math:`e = \hat v - Y x` for the networked signal :math:`v`.
+
+    From the plant/controller matrices (outputs :math:`[C_P\;0]`, inputs
+    :math:`[D_C C_P\;C_C]`, both stacked); for a model given as an NCS,
+    :math:`Y = -C A^{-1}` provided that it also gives :math:`F = -Y E` (which holds whenever
+    :math:`e` is a held signal minus its current value, module docs of
+    :mod:`mati_monitor.certify._model`), else DiscreteNotSupportedError.
+    """
+    ncs = model.loop
+    if model.plant is not None:
+        pl = model.plant
+        n_c = pl['Ac'].shape[0]
+        y_rows = np.hstack([pl['Cp'], np.zeros((pl['Cp'].shape[0], n_c))])
+        u_rows = np.hstack([pl['Dc'] @ pl['Cp'], pl['Cc']])
+        return {'outputs': y_rows, 'inputs': u_rows,
+                'both': np.vstack([y_rows, u_rows])}[model.networked]
+    ymap = -ncs.C @ np.linalg.inv(ncs.A)
+    scale = max(1.0, float(np.abs(ncs.F).max()), float(np.abs(ncs.E).max()))
+    if np.abs(ncs.F + ymap @ ncs.E).max() > Y_TOLERANCE * scale * max(1.0, np.abs(ymap).max()):
+        raise DiscreteNotSupportedError(
+            f'{model.name}: the NCS matrices do not describe a held signal (F != C A^-1 E), '
+            'so the delay lift has no held value; give the loop as plant and controller')
+    return ymap
+
+
+class DiscreteProblem:
+    """The discrete certificate's families for one loop (program time unit inside).
+
+    Parameters
+    ----------
+    model : Model
+        A linear loop (plant/controller or NCS).
+    rr_order : sequence of int, optional
+        Round-robin order (default ascending); ignored for sampled data.
+
+    Raises
+    ------
+    DiscreteNotSupportedError
+        For polynomial loops and protocols other than sampled data and RR.
+    """
+
+    def __init__(self, model: Model, rr_order=None) -> None:
+        if model.kind != 'linear':
+            raise DiscreteNotSupportedError(f'{model.name}: the discrete method needs a linear '
+                                            "loop (polynomial loops keep the paper's method)")
+        name = model.protocol.name
+        l_nodes = len(model.nodes)
+        if name == 'sampled-data' or (l_nodes == 1 and name in ('TOD', 'RR')):
+            self.protocol = 'sampled-data'
+        elif name == 'RR':
+            self.protocol = 'RR'
+        else:
+            raise DiscreteNotSupportedError(
+                f'{model.name}: protocol {name} is not supported by the discrete method '
+                "(sampled-data and RR are); the paper's method applies")
+        self.model = model
+        ncs = model.loop
+        self.n_x = ncs.n_x
+        abar = np.block([[ncs.A, ncs.E], [ncs.C, ncs.F]])
+        self.omega = power_of_two_near(float(np.linalg.norm(abar, 2)))
+        self.abar = abar / self.omega           # exact: omega is a power of two
+        self.rr_order = None
+        if self.protocol == 'RR':
+            order = tuple(range(l_nodes)) if rr_order is None else tuple(rr_order)
+            if sorted(order) != list(range(l_nodes)):
+                raise DiscreteNotSupportedError(
+                    f'{model.name}: rr_order {order!r} must list each of the {l_nodes} nodes '
+                    'once')
+            self.rr_order = order
+        self._limit: float | None = None
+
+    # -- maps at a constant interval ------------------------------------------------------
+    def cycle_map(self, h: float) -> np.ndarray:
+        """Return the map of one protocol cycle at the constant interval ``h`` (program unit)."""
+        flow = expm(self.abar * h)
+        if self.protocol == 'sampled-data':
+            return flow[:self.n_x, :self.n_x]
+        fam = RoundRobinFamily(self.abar, self.n_x, self.model.nodes, self.rr_order)
+        out = np.eye(flow.shape[0])
+        for reset in fam.resets:
+            out = reset @ flow @ out
+        return out
+
+    def limit(self) -> float | None:
+        """Return the constant-interval limit in the program unit (cached)."""
+        if self._limit is None:
+            with single_blas_thread():
+                self._limit = _first_unstable(lambda h: max(abs(np.linalg.eigvals(
+                    self.cycle_map(h)))) - 1.0)
+        return self._limit
+
+    # -- families and proofs ----------------------------------------------------------------
+    def family(self, mad: float, h_top: float, lifted: bool = False):
+        """Return the family for a MAD (program unit; 0 means no delay).
+
+        ``lifted`` takes the delay family also for MAD 0 (a cross-check of the two
+        formulations: at MAD 0 both describe the same sampled loop).
+        """
+        if mad > 0.0 and self.protocol != 'sampled-data':
+            raise DiscreteNotSupportedError(
+                f'{self.model.name}: delays are supported by the discrete method for '
+                'sampled data only')
+        if self.protocol == 'RR':
+            return RoundRobinFamily(self.abar, self.n_x, self.model.nodes, self.rr_order)
+        if mad == 0.0 and not lifted:
+            return SampledFamily(self.abar, self.n_x, h_top)
+        ncs = self.model.loop
+        ymap = networked_signal_map(self.model)
+        gmat = np.zeros((self.n_x + ymap.shape[0],) * 2)
+        gmat[:self.n_x, :self.n_x] = ncs.A - ncs.E @ ymap
+        gmat[:self.n_x, self.n_x:] = ncs.E
+        return DelayFamily(gmat / self.omega, ymap, mad)
+
+    def prove(self, h_max_s: float, mad_s: float = 0.0, h_min_s: float = 0.0,
+              cells=None, lifted: bool = False) -> tuple[Proof, Any]:
+        """Prove one range (seconds in, the proof in the program unit) and return its family."""
+        w = self.omega
+        with single_blas_thread():
+            fam = self.family(mad_s * w, h_max_s * w, lifted)
+            proof = prove_family(fam, h_min_s * w, h_max_s * w, cells=cells)
+        return proof, fam
+
+    def recheck(self, point: DiscretePoint) -> bool:
+        """Recheck a point's stored certificate from its P and cells alone (numpy).
+
+        The cells must cover the whole region the point claims (:func:`claimed_region`) in
+        this problem's time unit, and the condition must hold on every cell with the margins
+        of :func:`mati_monitor.certify.discrete.recheck`.
+        """
+        cert = point.certificate
+        if not cert or point.verified is Verified.FAILED or not point.mati_s > 0.0:
+            return False
+        from mati_monitor.certify.discrete._families import Cell
+        try:
+            if float(cert['time_scale']) != self.omega or not 0.0 <= point.h_min_s \
+                    <= point.mati_s or point.mad_s < 0.0:
+                return False
+            fam = self.family(point.mad_s * self.omega, point.mati_s * self.omega)
+            cells = [Cell(int(c[0]), *map(float, c[1:])) for c in cert['cells']]
+            ps = [np.asarray(p, dtype=float) for p in cert['P']]
+        except (KeyError, TypeError, ValueError, IndexError):
+            return False
+        if not cells or any(p.shape != (fam.n, fam.n) for p in ps) or \
+                not covers(cells, self.claimed_region(fam, point)):
+            return False
+        with single_blas_thread():
+            ok, _ = recheck(fam, ps, cells)
+        return ok
+
+    def claimed_region(self, fam, point: DiscretePoint) -> dict:
+        """The region ``piece -> (h_lo, h_hi, s_lo, s_hi)`` (program unit) a point claims."""
+        w = self.omega
+        h_lo, h_hi = point.h_min_s * w, point.mati_s * w
+        d_max = getattr(fam, 'd_max', 0.0)
+        if d_max <= 0.0:
+            return {0: (h_lo, h_hi, 0.0, 0.0)} if not hasattr(fam, 'd_max') else \
+                {1: (h_lo, h_hi, 0.0, 0.0)}
+        region = {}
+        if h_lo < d_max:     # d = s h, s in [0, 1]: 0 <= d <= h
+            region[0] = (h_lo, min(d_max, h_hi), 0.0, 1.0)
+        if d_max < h_hi:     # d = s d_max: 0 <= d <= d_max
+            region[1] = (max(d_max, h_lo), h_hi, 0.0, 1.0)
+        return region
+
+
+def _first_unstable(excess, start: float = LIMIT_STEP) -> float | None:
+    """First h > 0 where ``excess(h) >= 0`` (scan, then bisection); None if none in range."""
+    prev = start
+    if excess(prev) >= 0.0:
+        return prev
+    steps = int(LIMIT_RANGE / LIMIT_STEP)
+    for j in range(2, steps + 1):
+        h = j * LIMIT_STEP
+        if excess(h) >= 0.0:
+            lo, hi = prev, h
+            for _ in range(60):
+                mid = 0.5 * (lo + hi)
+                if excess(mid) >= 0.0:
+                    hi = mid
+                else:
+                    lo = mid
+            return hi
+        prev = h
+    return None
+
+
+def constant_interval_limit(model: Model, rr_order=None) -> float | None:
+    """Return the constant-interval stability limit in seconds (None if beyond the scan).
+
+    The smallest constant interval at which the spectral radius of the protocol cycle's map
+    reaches 1 (sampled data: :math:`\\Phi(h)`; RR: the product over one round). Every MATI
+    certified for a range containing it would be wrong. A float computation, used as the
+    search's upper bound and as a test oracle, not as a certificate.
+    """
+    prob = DiscreteProblem(model, rr_order)
+    lim = prob.limit()
+    return None if lim is None else lim / prob.omega
+
+
+def _scaled_cells(cells, lo: float, hi: float, new_lo: float, new_hi: float):
+    from mati_monitor.certify.discrete._families import Cell
+    span = hi - lo
+
+    def move(h: float) -> float:
+        return new_lo + (h - lo) / span * (new_hi - new_lo)
+    out = [Cell(c.piece, move(c.h0), move(c.h1), c.s0, c.s1) for c in cells]
+    return out
+
+
+def _point(prob: DiscreteProblem, mad_s: float, h_min_s: float, upper_s: float,
+           budget_s: float | None) -> DiscretePoint:
+    start = time.monotonic()
+    best: tuple[float, Proof] | None = None
+    failed_at = upper_s
+    last_status = 'not run'
+    warm = None
+    # Ladder down from just below the limit until a proof succeeds.
+    for frac in SEARCH_LADDER:
+        h = upper_s * frac
+        if h <= h_min_s:
+            break
+        proof, _ = prob.prove(h, mad_s, h_min_s)
+        last_status = proof.status
+        if proof.ok:
+            best = (h, proof)
+            break
+        failed_at = h
+    if best is None:
+        return DiscretePoint(mad_s, 0.0, h_min_s, Verified.FAILED, 0, 0,
+                             time.monotonic() - start, last_status)
+    # Bisection between the proven and the unproven value, warm-started from the last cells.
+    while (failed_at - best[0]) > SEARCH_REL_TOL * best[0]:
+        if budget_s is not None and time.monotonic() - start > budget_s:
+            break  # the proven best so far is reported; a larger one stays unclaimed
+        h = 0.5 * (best[0] + failed_at)
+        w = prob.omega
+        warm = _scaled_cells(best[1].cells, h_min_s * w, best[0] * w, h_min_s * w, h * w) \
+            if best[1].cells and best[1].cells[0].s1 == best[1].cells[0].s0 else None
+        proof, _ = prob.prove(h, mad_s, h_min_s, cells=warm)
+        if proof.ok:
+            best = (h, proof)
+        else:
+            failed_at = h
+    h, proof = best
+    cert = {'P': [p.tolist() for p in proof.ps],
+            'cells': [[c.piece, c.h0, c.h1, c.s0, c.s1] for c in proof.cells],
+            'time_scale': prob.omega}
+    return DiscretePoint(mad_s, h, h_min_s, Verified.NUMERIC, proof.lmis, proof.rounds,
+                         time.monotonic() - start, proof.status, cert)
+
+
+def certify_discrete(model: Model, *, mad_s=(0.0,), h_min_s: float | None = None,
+                     rr_order=None, time_budget_s: float | None = None) -> DiscreteResult:
+    """Certify the MATI of a linear loop by the exact discretisation (module docs).
+
+    Parameters
+    ----------
+    model : Model
+        A linear loop with protocol sampled-data or RR.
+    mad_s : sequence of float
+        Maximum allowable delays, one point each (sampled data; RR takes only 0).
+    h_min_s : float, optional
+        Smallest interval certified. Default: 0 for sampled data without delay,
+        ``H_MIN_FRACTION`` times the constant-interval limit otherwise.
+    rr_order : sequence of int, optional
+        Round-robin order (default ascending).
+    time_budget_s : float, optional
+        Per point: no further bisection trial starts after this time (the trial under way
+        finishes); the largest value proven so far is reported, which only lowers the MATI.
+
+    Returns
+    -------
+    DiscreteResult
+
+    Raises
+    ------
+    DiscreteNotSupportedError
+        For protocols or loops the method does not cover.
+    """
+    with single_blas_thread():
+        return _certify(model, mad_s, h_min_s, rr_order, time_budget_s)
+
+
+def _certify(model, mad_s, h_min_s, rr_order, time_budget_s) -> DiscreteResult:
+    prob = DiscreteProblem(model, rr_order)
+    lim = prob.limit()
+    upper_s = (lim if lim is not None else LIMIT_RANGE) / prob.omega
+    points = []
+    for mad in mad_s:
+        mad = float(mad)
+        if not math.isfinite(mad) or mad < 0.0:
+            raise DiscreteNotSupportedError(f'{model.name}: mad values must be >= 0, found '
+                                            f'{mad!r}')
+        needs_min = prob.protocol == 'RR' or mad > 0.0
+        h_min = (h_min_s if h_min_s is not None else upper_s * H_MIN_FRACTION) \
+            if needs_min else 0.0
+        points.append(_point(prob, mad, h_min, upper_s, time_budget_s))
+    return DiscreteResult(prob.protocol, prob.rr_order, None if lim is None else lim / prob.omega,
+                          tuple(points))

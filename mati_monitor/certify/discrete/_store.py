@@ -1,0 +1,215 @@
+"""The discrete certificate's cache: stored with its proof, rechecked on load.
+
+:func:`load_or_certify_discrete` keeps the result of
+:func:`mati_monitor.certify.discrete.certify_discrete` in the certificate cache, keyed by the
+model digest and the method's inputs (``h_min``, the ``mad`` list, the round-robin order). A
+cached file is used only after every claimed point passed
+:meth:`~mati_monitor.certify.discrete.DiscreteProblem.recheck` from its stored P and cells
+(the cells must cover the claimed region); a damaged file, another model or inputs, or a
+failed recheck recomputes the whole result. Which certificate a loop is monitored against is
+decided in :mod:`mati_monitor.certify._select`, not here.
+"""
+
+import hashlib
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from mati_monitor.certify._certificate import cache_dir, versions
+from mati_monitor.certify._methods import discrete_support
+from mati_monitor.certify._model import Model
+from mati_monitor.certify._point import Verified
+from mati_monitor.certify.discrete._problem import (
+    DiscreteNotSupportedError,
+    DiscretePoint,
+    DiscreteProblem,
+    DiscreteResult,
+    certify_discrete,
+)
+from mati_monitor.errors import CertificationError
+from mati_monitor.files import write_json_atomic
+
+__all__ = ['DiscreteInputs', 'inputs_for', 'load_or_certify_discrete', 'discrete_cache_path',
+           'result_to_json', 'result_from_json', 'recheck_result', 'DEFAULT_TIME_BUDGET_S',
+           'FORMAT']
+
+FORMAT = 'mati_monitor/discrete-certificate'
+FORMAT_VERSION = 1
+#: Per MAD point: no further bisection trial starts after this many seconds (the trial under
+#: way finishes; the largest value proven so far is reported, never an unproven one). Keeps
+#: ``mati certify`` of the batch reactor with RR under a minute on the 2-core machine.
+DEFAULT_TIME_BUDGET_S = 20.0
+
+
+@dataclass(frozen=True)
+class DiscreteInputs:
+    """What a discrete certificate depends on besides the model (its cache key).
+
+    Attributes
+    ----------
+    h_min_s : float or None
+        ``certify.h_min`` (None: the default fraction of the constant-interval limit).
+    mad_s : tuple of float
+        ``certify.mad``.
+    rr_order : tuple of int or None
+        The round-robin order (None: ascending); ignored unless the protocol is RR.
+    """
+
+    h_min_s: float | None
+    mad_s: tuple[float, ...]
+    rr_order: tuple[int, ...] | None = None
+
+    def as_dict(self) -> dict[str, Any]:
+        """The inputs as JSON (also what the cache key hashes)."""
+        return {'h_min': self.h_min_s, 'mad': list(self.mad_s),
+                'rr_order': None if self.rr_order is None else list(self.rr_order)}
+
+
+def inputs_for(model: Model, rr_order=None) -> DiscreteInputs:
+    """The discrete inputs of a model's ``certify`` section (and a loop's ``rr_order``)."""
+    order = None
+    if model.protocol.name == 'RR' and len(model.nodes) > 1 and rr_order is not None:
+        order = tuple(int(n) for n in rr_order)
+        if order == tuple(range(len(model.nodes))):
+            order = None    # the default order: one cache entry
+    return DiscreteInputs(model.h_min_s, tuple(model.mad_s), order)
+
+
+def discrete_cache_path(model: Model, inputs: DiscreteInputs,
+                        directory: Path | None = None) -> Path:
+    """Where the discrete certificate of a model and inputs is cached."""
+    directory = cache_dir() if directory is None else Path(directory)
+    safe = ''.join(c if c.isalnum() or c in '-_' else '_' for c in model.name)[:64]
+    key = hashlib.sha256(json.dumps(inputs.as_dict(), sort_keys=True).encode()).hexdigest()
+    return directory / f'{safe}-{model.digest[:16]}-discrete-{key[:12]}.json'
+
+
+def _point_json(p: DiscretePoint) -> dict[str, Any]:
+    return {'mad': p.mad_s, 'mati': p.mati_s, 'h_min': p.h_min_s, 'verified': str(p.verified),
+            'grid_points': p.grid_points, 'rounds': p.rounds, 'seconds': p.seconds,
+            'status': p.status, 'certificate': p.certificate}
+
+
+def result_to_json(model: Model, inputs: DiscreteInputs, result: DiscreteResult) -> dict:
+    """The saved form of a discrete result, proofs included."""
+    return {'format': FORMAT, 'format_version': FORMAT_VERSION, 'model_name': model.name,
+            'model_digest': model.digest, 'inputs': inputs.as_dict(),
+            'protocol': result.protocol,
+            'rr_order': None if result.rr_order is None else list(result.rr_order),
+            'limit': result.limit_s, 'points': [_point_json(p) for p in result.points],
+            'versions': versions()}
+
+
+def result_from_json(data: Any) -> DiscreteResult:
+    """Rebuild a result from :func:`result_to_json` (not yet rechecked).
+
+    Raises
+    ------
+    ValueError
+        For anything that is not such a document.
+    """
+    if not isinstance(data, dict) or data.get('format') != FORMAT or \
+            data.get('format_version') != FORMAT_VERSION:
+        raise ValueError('not a discrete certificate of this format')
+    try:
+        points = tuple(
+            DiscretePoint(mad_s=float(p['mad']), mati_s=float(p['mati']),
+                          h_min_s=float(p['h_min']), verified=Verified(p['verified']),
+                          grid_points=int(p['grid_points']), rounds=int(p['rounds']),
+                          seconds=float(p['seconds']), status=str(p['status']),
+                          certificate=dict(p['certificate'] or {}))
+            for p in data['points'])
+        order = data['rr_order']
+        limit = data['limit']
+        return DiscreteResult(str(data['protocol']),
+                              None if order is None else tuple(int(n) for n in order),
+                              None if limit is None else float(limit), points)
+    except (KeyError, TypeError, ValueError) as exc:
+        raise ValueError(f'malformed discrete certificate ({exc})') from None
+
+
+def recheck_result(model: Model, inputs: DiscreteInputs, data: Any) -> DiscreteResult | None:
+    """A loaded discrete certificate, checked again; None when it cannot be used.
+
+    It must be for this model digest and these inputs, list one point per asked MAD in that
+    order, and every point that claims a MATI must pass
+    :meth:`~mati_monitor.certify.discrete.DiscreteProblem.recheck`; a failed point (no claim)
+    stays failed.
+    """
+    try:
+        if data.get('model_digest') != model.digest or data.get('inputs') != inputs.as_dict():
+            return None
+        result = result_from_json(data)
+    except (AttributeError, ValueError):
+        return None
+    if tuple(p.mad_s for p in result.points) != inputs.mad_s:
+        return None
+    problem = DiscreteProblem(model, inputs.rr_order)
+    for point in result.points:
+        if point.verified is Verified.FAILED:
+            if point.mati_s != 0.0:
+                return None
+            continue
+        if point.verified is not Verified.NUMERIC or (
+                inputs.h_min_s is not None and point.h_min_s not in (0.0, inputs.h_min_s)) \
+                or not problem.recheck(point):
+            return None
+    return result
+
+
+def load_or_certify_discrete(model: Model, inputs: DiscreteInputs | None = None, *,
+                             use_cache: bool = True, directory: Path | None = None,
+                             time_budget_s: float | None = DEFAULT_TIME_BUDGET_S,
+                             ) -> tuple[DiscreteResult | None, str]:
+    """The discrete certificate of a model: from the cache when it rechecks, else computed.
+
+    Parameters
+    ----------
+    model : Model
+    inputs : DiscreteInputs, optional
+        Default: :func:`inputs_for` of the model.
+    use_cache : bool
+        Read and write the cache.
+    directory : Path, optional
+        Cache directory (default :func:`~mati_monitor.certify.cache_dir`).
+    time_budget_s : float or None
+        Per MAD point (:data:`DEFAULT_TIME_BUDGET_S`; None: no limit). Not part of the cache
+        key: a budget only lowers the MATI, and ``--no-cache`` recomputes.
+
+    Returns
+    -------
+    (DiscreteResult or None, str)
+        None with the reason when the method does not apply to the loop; else the result and
+        ``'cache'`` or ``'computed'``.
+
+    Raises
+    ------
+    CertificationError
+        When the method applies in principle but not to these matrices (e.g. an NCS without a
+        held value for the delay lift), one line.
+    """
+    reason = discrete_support(model)
+    if reason is not None:
+        return None, reason
+    inputs = inputs_for(model) if inputs is None else inputs
+    path = discrete_cache_path(model, inputs, directory)
+    if use_cache and path.exists():
+        try:
+            data = json.loads(path.read_text(encoding='utf-8'))
+        except (OSError, ValueError):
+            data = None     # damage is a cache miss
+        cached = None if data is None else recheck_result(model, inputs, data)
+        if cached is not None:
+            return cached, 'cache'
+    try:
+        result = certify_discrete(model, mad_s=inputs.mad_s, h_min_s=inputs.h_min_s,
+                                  rr_order=inputs.rr_order, time_budget_s=time_budget_s)
+    except DiscreteNotSupportedError as exc:
+        raise CertificationError(str(exc)) from None
+    if use_cache:
+        try:
+            write_json_atomic(path, result_to_json(model, inputs, result))
+        except OSError:
+            pass    # a read-only cache directory only costs the next start its speed
+    return result, 'computed'

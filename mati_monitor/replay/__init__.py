@@ -1,0 +1,32 @@
+"""Replay recorded bags through the monitor core: the live node's verdict, offline.
+
+- ``_replay``: :func:`replay_bags` (bags in, one :class:`LoopReplay` per loop out) and
+  :func:`check_coverage`;
+- ``_report``: the text and JSON reports, the :class:`Verdict` and its exit code, the
+  comparison with the node's own ``mati_violation`` records.
+
+The command line is ``mati replay`` (:mod:`mati_monitor.cli`); ``mati fleet`` replays many
+bags through the same :func:`replay_bags`.
+"""
+
+from mati_monitor.replay._replay import (
+    END_OF_BAG,
+    LoopReplay,
+    ReplayViolation,
+    check_coverage,
+    json_safe,
+    replay_bags,
+)
+from mati_monitor.replay._report import (
+    TABLE_VIOLATIONS,
+    LiveComparison,
+    Verdict,
+    compare_live,
+    format_report,
+    report_json,
+    verdict,
+)
+
+__all__ = ['ReplayViolation', 'LoopReplay', 'LiveComparison', 'Verdict', 'replay_bags',
+           'check_coverage', 'verdict', 'format_report', 'report_json', 'json_safe',
+           'compare_live', 'TABLE_VIOLATIONS', 'END_OF_BAG']

@@ -1,0 +1,585 @@
+"""Replay recorded bags through the monitor core: the live node's verdict, offline.
+
+Offline, a bag gets the verdict the live node would have given: for each loop of the config,
+:func:`mati_monitor.plan.plan_loop` gives the MATI (the same number the node checks), the
+loop's topics are read without deserialising a message (:meth:`Bag.arrivals
+<mati_monitor.bag._reader.Bag.arrivals>`: header stamps straight from the CDR bytes, or the
+receive time), merged in receive order as the node's callbacks saw them, and fed to the same
+core, :class:`~mati_monitor.monitor.LoopMonitor`, through its vectorised
+:meth:`~mati_monitor.monitor.LoopMonitor.observe_many`. No rclpy is needed.
+
+A BAG is a ``.mcap`` file or a rosbag2 directory (``metadata.yaml`` plus ``.mcap`` files, or
+just ``.mcap`` files such as the node's ``record: all`` split files); several BAGs are read
+one after the other as one stream. The node's own evidence files are bags like any other.
+
+The end of the bag
+------------------
+The node's watchdog reports a silence as soon as it exceeds the MATI, without waiting for the
+next message. Replay does the same at the end of the recording: the end of the bag is the
+largest log time of any message in the bags (any topic, e.g. the node's own ``/mati_status``
+in an evidence file), and a loop whose newest transmission is more than its MATI before it
+gets a final *silence* violation (``end_of_bag='silence'``, the default, as the node).
+``end_of_bag='ignore'`` leaves it out (a bag cut short on purpose). A silence inside the bag
+is one violation here as in the node, where it is found by the clock and the closing message
+then only records its length.
+
+Live records
+------------
+The node's evidence files (and ``record: all`` files) carry one ``mati_violation`` record per
+violation it reported. Replay matches them to its own violations by the stamp of the
+transmission before the gap (the same in both) and explains each one it does not find
+(:meth:`LoopReplay.live_comparison`); the verdict (:func:`verdict`) is not OK while a live
+record is unexplained by the bag.
+
+The report, the verdict and the exit-code policy are in :mod:`mati_monitor.replay._report`
+(re-exported here); the command line (``mati replay``) is :mod:`mati_monitor.cli._replay`; its
+plot is :func:`mati_monitor.plots.plot_replay`.
+"""
+
+import math
+import os
+import struct
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from mati_monitor.bag import VIOLATION_METADATA, open_bag
+from mati_monitor.errors import BagError, ConfigError, MatiError
+from mati_monitor.loops import STAMP_SOURCES, LoopConfig
+from mati_monitor.monitor import (
+    DelayExceeded,
+    LoopStatus,
+    OrderError,
+    PersistenceError,
+    ShortInterval,
+    Violation,
+)
+from mati_monitor.plan import LoopPlan, monitor_for, plan_loop
+from mati_monitor.replay._report import (
+    TABLE_VIOLATIONS,
+    LiveComparison,
+    Verdict,
+    compare_live,
+    format_report,
+    report_json,
+    verdict,
+)
+from mati_monitor.units import (
+    NS_PER_S,
+    seconds,
+)
+
+__all__ = ['ReplayViolation', 'LoopReplay', 'LiveComparison', 'Verdict', 'replay_bags',
+           'check_coverage', 'verdict', 'format_report', 'report_json', 'json_safe',
+           'TABLE_VIOLATIONS', 'END_OF_BAG']
+
+#: ``end_of_bag``: a loop silent for more than its MATI at the end of the bag is a
+#: violation (``silence``, as the node's watchdog), or is not checked (``ignore``).
+END_OF_BAG = ('silence', 'ignore')
+
+
+@dataclass(frozen=True)
+class ReplayViolation:
+    """One interval longer than the MATI.
+
+    Attributes
+    ----------
+    stamp_ns : int
+        The stamp of the transmission that ended the interval.
+    prev_stamp_ns : int
+        The transmission before it.
+    interval_ns : int
+        ``stamp_ns - prev_stamp_ns`` (> the MATI).
+    topic, prev_topic : str
+        The channels of the two transmissions (``topic`` is ``''`` for a silence).
+    kind : {'interval', 'silence'}
+        ``'silence'``: the loop was silent from ``prev_stamp_ns`` to the end of the bag for
+        ``interval_ns`` (> the MATI); ``stamp_ns`` is then its deadline ``prev_stamp_ns +
+        MATI``, as the node reports it.
+    """
+
+    stamp_ns: int
+    prev_stamp_ns: int
+    interval_ns: int
+    topic: str
+    prev_topic: str
+    kind: str = 'interval'
+
+    @property
+    def stamp_s(self) -> float:
+        """``stamp_ns`` in seconds."""
+        return self.stamp_ns / NS_PER_S
+
+    @property
+    def interval_s(self) -> float:
+        """``interval_ns`` in seconds."""
+        return self.interval_ns / NS_PER_S
+
+    def as_dict(self) -> dict[str, object]:
+        """JSON-ready facts (``stamp_s``, ``interval_s``, ``topic`` and the exact ns)."""
+        return {'stamp_s': self.stamp_s, 'interval_s': self.interval_s,
+                'topic': self.topic or None, 'kind': self.kind,
+                'stamp_ns': self.stamp_ns, 'interval_ns': self.interval_ns,
+                'prev_stamp_ns': self.prev_stamp_ns, 'prev_topic': self.prev_topic}
+
+
+@dataclass(frozen=True)
+class LoopReplay:
+    """The verdict of one loop over the replayed bags.
+
+    Attributes
+    ----------
+    plan : LoopPlan
+        The loop's config and its MATI with provenance (as the node uses it).
+    stamp : {'header', 'receive'}
+        Where the transmission times came from.
+    messages : int
+        Messages of the loop's topics fed to the monitor.
+    malformed : int
+        Messages skipped because no header stamp could be read (the node skips them too).
+    status : LoopStatus
+        The monitor's final status, at the newest stamp.
+    violations : tuple of ReplayViolation
+        Every interval above the MATI, in order.
+    recorded_violations : int
+        ``mati_violation`` records of this loop in the bags (the node's evidence files and
+        ``record: all`` files carry one per violation it reported, silences included).
+    live : LiveComparison
+        Those records against this replay's violations.
+    end_of_bag : {'silence', 'ignore'}
+        How the end of the bag was treated.
+    end_ns : int or None
+        The end of the bag (largest log time of any message), None without messages.
+    timeline_ns : numpy.ndarray
+        Stamps of the merged transmissions, in order (for the plot; not compared).
+    timeline_exact : bool
+        False for loops with a reorder window, whose timeline is the sorted stamps.
+    timeline_nodes : numpy.ndarray
+        The network node of each timeline stamp (the node of its first message), for the
+        plot.
+    assumption_events : tuple of (str, int)
+        ``(cause, stamp_ns)`` of each RR order (``'order'``), persistence, delay and h_min
+        (``'short'``) error, in order (for the plot).
+    """
+
+    plan: LoopPlan
+    stamp: str
+    messages: int
+    malformed: int
+    status: LoopStatus
+    violations: tuple[ReplayViolation, ...]
+    recorded_violations: int = 0
+    timeline_ns: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64),
+                                    compare=False, repr=False)
+    timeline_exact: bool = True
+    live: LiveComparison = field(default_factory=LiveComparison)
+    end_of_bag: str = 'silence'
+    end_ns: int | None = None
+    timeline_nodes: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.intp),
+                                       compare=False, repr=False)
+    assumption_events: tuple[tuple[str, int], ...] = field(default=(), compare=False,
+                                                           repr=False)
+
+    @property
+    def name(self) -> str:
+        """Loop name."""
+        return self.plan.config.name
+
+    @property
+    def mati_ns(self) -> int:
+        """The MATI checked against, in ns."""
+        return self.plan.mati_ns
+
+    @property
+    def delays_measured(self) -> bool:
+        """Whether delays exist: header stamps (with ``stamp: receive`` the delay is 0)."""
+        return self.stamp == 'header'
+
+    @property
+    def mati_observed_s(self) -> float | None:
+        """The certified MATI for the persistence observed in the bag (None: unknown)."""
+        return seconds(self.status.mati_observed_ns)
+
+    @property
+    def assumption_errors(self) -> dict[str, int]:
+        """Counts of events that break an assumption of the certificate (not near misses).
+
+        RR order and persistence errors (the protocol), delays above ``max_delay_s`` or the
+        certificate's MAD, intervals below its h_min, and stamps rejected as future or stale
+        (the clock assumption of ``stamp: header``).
+        """
+        status = self.status
+        return {'order_errors': status.order_errors,
+                'persistence_errors': status.persistence_errors,
+                'delay_warnings': status.delay_warnings,
+                'short_intervals': status.short_intervals,
+                'future_stamps': status.future_stamps, 'stale_stamps': status.stale_stamps}
+
+    def as_dict(self) -> dict[str, object]:
+        """JSON-ready summary: the keys of ``--json`` for one loop."""
+        status = self.status
+        delays = self.delays_measured
+        return {
+            'name': self.name,
+            'mati_s': self.plan.mati_s,
+            'transmissions': status.transmissions,
+            'max_interval_s': seconds(status.max_interval_ns),
+            'p99_interval_s': seconds(status.p99_interval_ns),
+            'warnings': status.warnings,
+            'violations': [violation.as_dict() for violation in self.violations],
+            'mati_ns': self.plan.mati_ns,
+            'warn_s': seconds(status.warn_ns),
+            'method': self.plan.method,
+            'verified': self.plan.verified,
+            # What the discrete certificate (issue 11) adds to the check: shorter intervals
+            # and longer delays latch WARN (null where the certificate has none).
+            'h_min_s': self.plan.h_min_s,
+            'mad_s': self.plan.mad_s,
+            'delta': self.plan.delta,
+            'stamp': self.stamp,
+            'messages': self.messages,
+            'malformed': self.malformed,
+            'mean_interval_s': seconds(status.mean_interval_ns),
+            'p50_interval_s': seconds(status.p50_interval_ns),
+            'last_interval_s': seconds(status.last_interval_ns),
+            'worst_ratio': status.worst_ratio,
+            'violation_count': len(self.violations),
+            'duplicates': status.duplicates,
+            'late': status.late,
+            'zero_stamps': status.zero_stamps,
+            'resets': status.resets,
+            'order_errors': status.order_errors,
+            'recorded_violations': self.recorded_violations,
+            'max_delay_s': seconds(status.max_delay_ns) if delays else None,
+            'p99_delay_s': seconds(status.p99_delay_ns) if delays else None,
+            'observed_N': status.observed_n,
+            'mati_observed_s': self.mati_observed_s,
+            'protocol_checked': self.plan.protocol_checked,
+            'persistent_N': self.plan.persistent_n,
+            'warn_intervals': status.warn_intervals,
+            'persistence_errors': status.persistence_errors,
+            'delay_warnings': status.delay_warnings,
+            'short_intervals': status.short_intervals,
+            'future_stamps': status.future_stamps,
+            'stale_stamps': status.stale_stamps,
+            'end_of_bag': self.end_of_bag,
+            'end_of_bag_s': seconds(self.end_ns),
+            'live': self.live.as_dict(),
+            'channels': [{'topic': chan.name, 'node': chan.node, 'messages': chan.messages,
+                          'max_interval_s': seconds(chan.max_interval_ns),
+                          'max_delay_s': seconds(chan.max_delay_ns) if delays else None,
+                          'future_stamps': chan.future_stamps,
+                          'stale_stamps': chan.stale_stamps}
+                         for chan in status.channels],
+        }
+
+
+# --------------------------------------------------------------------------------------------
+# Reading and checking
+
+
+def _stamp_source(loop: LoopConfig, override: str | None) -> str:
+    # The loop config holds one stamp source per loop (checked when it was parsed).
+    return loop.stamp if override is None else override
+
+
+def _open_bags(paths: Sequence[Path]) -> list:
+    bags = []
+    try:
+        for path in paths:
+            bags.append(_guarded(path, lambda p=path: open_bag(p)))
+    except BaseException:
+        for bag in bags:
+            bag.close()
+        raise
+    return bags
+
+
+def _guarded(path: Path, action: Callable):
+    """Run a bag operation; a low-level failure on damaged input becomes a BagError."""
+    try:
+        return action()
+    except MatiError:
+        raise
+    except (OSError, ValueError, IndexError, KeyError, struct.error, OverflowError) as exc:
+        text = ' '.join(str(exc).split()) or type(exc).__name__
+        raise BagError(f'{path}: corrupt or unreadable bag: {text}') from None
+
+
+def _describe(paths: Sequence[Path]) -> str:
+    return str(paths[0]) if len(paths) == 1 else f'none of {", ".join(map(str, paths))}'
+
+
+def replay_bags(
+    bag_paths: Sequence[str | os.PathLike], loops: Sequence[LoopConfig], *,
+    stamp: str | None = None, use_cache: bool = True, plans: Sequence[LoopPlan] | None = None,
+    progress: Callable[[int, int, str], None] | None = None, end_of_bag: str = 'silence',
+    on_skip: Callable[[str], None] | None = None,
+) -> tuple[LoopReplay, ...]:
+    """Replay bags through the monitor core, loop by loop.
+
+    Parameters
+    ----------
+    bag_paths : sequence of path
+        ``.mcap`` files or rosbag2 directories, read in this order as one stream.
+    loops : sequence of LoopConfig
+        From :func:`mati_monitor.loops.load_loops`.
+    stamp : {'header', 'receive'}, optional
+        Override the channels' stamp source.
+    use_cache : bool
+        Use the certificate cache in :func:`mati_monitor.plan.plan_loop`.
+    plans : sequence of LoopPlan, optional
+        The loops' plans when already made (one per loop, same order).
+    progress : callable, optional
+        ``progress(done, total, label)`` in messages, while reading.
+    end_of_bag : {'silence', 'ignore'}
+        ``'silence'`` (default, as the node's watchdog): a loop whose newest transmission is
+        more than its MATI before the end of the bag (the largest log time of any message
+        in the bags) gets a final silence violation; ``'ignore'``: not checked.
+    on_skip : callable, optional
+        When given, a loop none of whose topics is in any bag (e.g. the other loop of the
+        node's config, replaying an evidence file of one loop) is skipped and
+        ``on_skip(note)`` called with one line; without it such a loop is an error. A loop
+        with only some of its topics in the bags is always an error.
+
+    Returns
+    -------
+    tuple of LoopReplay
+        One per loop checked, in config order.
+
+    Raises
+    ------
+    BagError
+        For a missing, corrupt or truncated bag, a topic of a loop that no bag has (see
+        ``on_skip``), no loop left to check, or a header stamp asked of a type without a
+        header.
+    ConfigError
+        For a bad stamp source, ``end_of_bag`` or loop setting.
+    """
+    if stamp is not None and stamp not in STAMP_SOURCES:
+        raise ConfigError(f'stamp must be header or receive, found {stamp!r}')
+    if end_of_bag not in END_OF_BAG:
+        raise ConfigError(f'end_of_bag must be silence or ignore, found {end_of_bag!r}')
+    paths = [Path(path) for path in bag_paths]
+    if not paths:
+        raise ConfigError('no bag given')
+    if plans is None:
+        plans = [plan_loop(loop, use_cache=use_cache) for loop in loops]
+    bags = _open_bags(paths)
+    try:
+        loops, plans = _present_loops(bags, paths, list(loops), list(plans), on_skip)
+        sources = [_stamp_source(loop, stamp) for loop in loops]
+        # One pass per bag and stamp source over the topics of all loops that use it.
+        wanted = {source: list(dict.fromkeys(chan.topic for loop, src in zip(loops, sources,
+                                                                               strict=True)
+                                             if src == source for chan in loop.channels))
+                  for source in set(sources)}
+        total = sum(_count(bag, topics) for bag in bags for topics in wanted.values())
+        reads: dict[str, list] = {source: [] for source in wanted}
+        done = 0
+        for bag, path in zip(bags, paths, strict=True):
+            for source, topics in wanted.items():
+                present = [topic for topic in topics if topic in bag.topics]
+                if not present:
+                    continue
+                offset = done
+
+                def report(count: int, offset: int = offset, path: Path = path) -> None:
+                    if progress is not None:
+                        progress(offset + count, total, f'replay: reading {path.name}')
+
+                arrivals = _guarded(path, lambda b=bag, t=present, s=source, r=report:
+                                    b.arrivals(t, s, on_malformed='drop', progress=r))
+                done += len(arrivals) + sum(arrivals.malformed)
+                _check_counts(bag, path, arrivals)
+                reads[source].append(arrivals)
+        recorded = _recorded_violations(bags, paths)
+        ends = [_guarded(path, bag.end_time_ns) for bag, path in zip(bags, paths, strict=True)]
+    finally:
+        for bag in bags:
+            bag.close()
+    ends = [end for end in ends if end is not None]
+    end_ns = max(ends) if ends else None
+    results = []
+    for loop, plan, source in zip(loops, plans, sources, strict=True):
+        if progress is not None:
+            progress(total, total, f'replay: checking {loop.name}')
+        results.append(_check_loop(loop, plan, source, reads[source],
+                                   recorded.get(loop.name, []), end_of_bag, end_ns))
+    return tuple(results)
+
+
+def _present_loops(bags: Sequence, paths: Sequence[Path], loops: list, plans: list,
+                   on_skip: Callable[[str], None] | None) -> tuple[list, list]:
+    """The loops (and plans) to check: refuse a missing topic, or skip an absent loop."""
+    present = sorted({name for bag in bags for name in bag.topics})
+    kept_loops, kept_plans = [], []
+    for loop, plan in zip(loops, plans, strict=True):
+        missing = [chan.topic for chan in loop.channels
+                   if not any(chan.topic in bag.topics for bag in bags)]
+        if missing and on_skip is not None and len(missing) == len(loop.channels):
+            on_skip(f'loop {loop.name} skipped: none of its topics '
+                    f'({", ".join(missing)}) is in {_describe(paths)}')
+            continue
+        if missing:
+            raise BagError(f'{_describe(paths)}: no topic {missing[0]} of loop {loop.name} '
+                           f'(the bag has {", ".join(present) or "no topics"})')
+        kept_loops.append(loop)
+        kept_plans.append(plan)
+    if not kept_loops:
+        raise BagError(f'{_describe(paths)}: no topic of any loop of the config (the bag has '
+                       f'{", ".join(present) or "no topics"})')
+    return kept_loops, kept_plans
+
+
+def _check_counts(bag, path: Path, arrivals) -> None:
+    """Messages read per topic must match the bag's statistics record, when it has one.
+
+    A damaged opcode makes a whole chunk look like an unknown record, which MCAP readers
+    skip: without this check its messages would be silently missing from the verdict.
+    """
+    read = np.bincount(arrivals.topic_index, minlength=len(arrivals.topics))
+    for topic, count, dropped in zip(arrivals.topics, read.tolist(), arrivals.malformed,
+                                     strict=True):
+        expected = bag.topic_info(topic).message_count
+        if expected is not None and expected != count + dropped:
+            raise BagError(f'{path}: {count + dropped} message(s) of {topic} found but the '
+                           f'statistics record {expected} (corrupt file)')
+
+
+def _count(bag, topics: Sequence[str]) -> int:
+    counts = [bag.topic_info(topic).message_count for topic in topics if topic in bag.topics]
+    return sum(count or 0 for count in counts)
+
+
+def _recorded_violations(bags: Sequence, paths: Sequence[Path]) -> dict[str, list]:
+    """Per loop, the ``mati_violation`` records of the bags (key-value mappings)."""
+    records: dict[str, list] = {}
+    for bag, path in zip(bags, paths, strict=True):
+        for _, record in _guarded(path, lambda b=bag: b.metadata(VIOLATION_METADATA)):
+            records.setdefault(record.get('loop', ''), []).append(record)
+    return records
+
+
+def _check_loop(loop: LoopConfig, plan: LoopPlan, source: str, reads: list,
+                recorded: list, end_of_bag: str, end_ns: int | None) -> LoopReplay:
+    """Merge the loop's channels from every read (in bag order) and run the monitor."""
+    channel_of = {chan.topic: index for index, chan in enumerate(loop.channels)}
+    stamps, chans, recv = [], [], []
+    malformed = 0
+    for arrivals in reads:
+        table = np.array([channel_of.get(topic, -1) for topic in arrivals.topics],
+                         dtype=np.intp)
+        malformed += sum(count for topic, count in zip(arrivals.topics, arrivals.malformed,
+                                                       strict=True) if topic in channel_of)
+        index = table[arrivals.topic_index]
+        keep = index >= 0
+        if keep.all():
+            stamps.append(arrivals.stamp_ns)
+            chans.append(index)
+            recv.append(arrivals.log_time_ns)
+        else:
+            stamps.append(arrivals.stamp_ns[keep])
+            chans.append(index[keep])
+            recv.append(arrivals.log_time_ns[keep])
+    empty = np.zeros(0, dtype=np.int64)
+    stamps = np.concatenate(stamps) if stamps else empty
+    chans = np.concatenate(chans) if chans else empty
+    recv = np.concatenate(recv) if recv else empty
+    monitor = monitor_for(plan)
+    exact = monitor.settings.reorder_window_ns == 0
+    used = np.zeros(stamps.size, dtype=bool) if exact else None
+    events = monitor.observe_many(stamps, chans, recv, used=used) + monitor.flush()
+    newest = monitor.newest_ns
+    now = newest if newest is not None else 0
+    if end_of_bag == 'silence' and end_ns is not None:
+        # As the node's watchdog at the last moment the recording saw (the receive clock,
+        # which is the stamp clock of the loop).
+        events += monitor.check_deadline(end_ns)
+        now = max(now, end_ns)
+    violations = tuple(
+        ReplayViolation(event.stamp_ns, event.prev_stamp_ns, event.interval_ns,
+                        event.channel or '', event.prev_channel, event.kind)
+        for event in events if isinstance(event, Violation))
+    status = monitor.status(now)
+    causes = {OrderError: 'order', PersistenceError: 'persistence', DelayExceeded: 'delay',
+              ShortInterval: 'short'}
+    marks = tuple((causes[type(event)], event.stamp_ns) for event in events
+                  if type(event) in causes)
+    if exact:
+        timeline = stamps[used]
+        node_of = np.array([chan.node for chan in loop.channels], dtype=np.intp)
+        timeline_nodes = node_of[chans[used]] if chans.size else np.zeros(0, dtype=np.intp)
+    else:
+        # Released in stamp order: the sorted distinct stamps the monitor could use (not
+        # zero, within the stamp tolerance, from the start of measuring on), each for the
+        # node of its first message (for the plot only; the verdict is the monitor's).
+        settings = monitor.settings
+        tolerance = settings.stamp_tolerance_ns
+        tolerance = plan.mati_ns if tolerance is None else tolerance
+        usable = (stamps > 0) & (np.abs(stamps - recv) <= tolerance)
+        if settings.start_when_all_channels and usable.any():
+            firsts = [np.flatnonzero(usable & (chans == index))[:1]
+                      for index in range(len(loop.channels))]
+            start = max(int(first[0]) for first in firsts) if all(f.size for f in firsts) \
+                else stamps.size
+            usable[:start] = False
+        valid = np.flatnonzero(usable)
+        timeline, first = np.unique(stamps[valid], return_index=True)
+        node_of = np.array([chan.node for chan in loop.channels], dtype=np.intp)
+        timeline_nodes = node_of[chans[valid[first]]] if timeline.size else \
+            np.zeros(0, dtype=np.intp)
+    live = compare_live(recorded, violations, int(timeline[0]) if timeline.size else None,
+                         newest, end_of_bag)
+    return LoopReplay(plan=plan, stamp=source, messages=int(stamps.size), malformed=malformed,
+                      status=status, violations=violations, recorded_violations=len(recorded),
+                      timeline_ns=timeline, timeline_exact=exact, live=live,
+                      end_of_bag=end_of_bag, end_ns=end_ns, timeline_nodes=timeline_nodes,
+                      assumption_events=marks)
+
+
+def check_coverage(results: Sequence[LoopReplay]) -> list[str]:
+    """Refuse a verdict that checked nothing; return warnings about weak coverage.
+
+    A loop with fewer than two transmissions has no interval that could be checked, so "no
+    violation" would be a pass by default (e.g. every message malformed or zero-stamped).
+
+    Returns
+    -------
+    list of str
+        One line per loop more than half of whose messages were malformed (skipped).
+
+    Raises
+    ------
+    BagError
+        Naming every loop with fewer than two transmissions, with why its messages did not
+        count.
+    """
+    empty, warnings = [], []
+    for result in results:
+        status = result.status
+        total = result.messages + result.malformed
+        if status.transmissions < 2:
+            empty.append(f'loop {result.name}: no interval could be checked: '
+                         f'{status.transmissions} transmissions ({result.malformed} '
+                         f'malformed, {status.zero_stamps} zero stamps) in the bag(s)')
+        elif 2 * result.malformed > total:
+            warnings.append(f'loop {result.name}: {result.malformed} of {total} message(s) '
+                            'malformed (no readable header stamp), skipped; the verdict '
+                            'covers the rest only')
+    if empty:
+        raise BagError('; '.join(empty))
+    return warnings
+
+
+def json_safe(value):
+    """NaN and infinities are not JSON: None instead."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {key: json_safe(item) for key, item in value.items()}
+    if isinstance(value, list):
+        return [json_safe(item) for item in value]
+    return value
