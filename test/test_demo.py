@@ -244,10 +244,10 @@ def _check_run(out: Path, summary: dict, mati_ns: int) -> None:
 @pytest.mark.ros
 def test_demo_tod_run_matches_the_schedule(tmp_path):
     out, env, command = _demo(tmp_path, '--duration', '8', '--seed', '1')
-    start = time.monotonic()
-    run = subprocess.run(command, env=env, capture_output=True, text=True, timeout=90)
+    # No wall-clock assertion (a loaded machine is slower, not wrong): the timeout only
+    # guards against a hang.
+    run = subprocess.run(command, env=env, capture_output=True, text=True, timeout=180)
     assert run.returncode == 0, run.stdout + run.stderr
-    assert time.monotonic() - start < 30
     text = run.stdout
     assert 'certified MATI (example2_tod.yaml, delta 0.1): baseline 0.1399 s' in text
     assert 'improved 0.2817 s' in text

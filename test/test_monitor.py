@@ -4,7 +4,6 @@ import dataclasses
 import json
 import subprocess
 import sys
-import time
 
 import numpy as np
 import pytest
@@ -506,16 +505,18 @@ def test_round_robin_shared_stamp_is_one_transmission():
 
 # ---------------------------------------------------------------- cost
 
-def test_observe_is_cheap():
+def test_a_long_steady_stream_keeps_the_state_bounded():
+    # The cost per message is a benchmark (benchmarks/bench_replay.py: observe() per
+    # message), not a timed test; here: 50 000 messages leave no state that grows with them.
     mon = _monitor(channels=2)
     n = 50_000
-    start = time.perf_counter()
     for i in range(n):
         stamp = T0 + i * 200_000
         mon.observe(stamp, i & 1, stamp)
-    per_message = (time.perf_counter() - start) / n
-    assert per_message < 20e-6    # about 2 us here; 5 k msgs/s must stay a small load
     assert mon.status(T0).transmissions == n
+    snap = mon.snapshot()
+    assert len(snap.buffered) <= 2 and len(snap.arrivals) <= mon.settings.reorder_capacity
+    assert len(mon.delays.buffer) < 1024 and not mon.intervals.gap_pending
 
 
 # ---------------------------------------------------------------- properties

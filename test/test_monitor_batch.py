@@ -355,13 +355,13 @@ def test_large_windowed_stream_with_jitter_and_resets_equals_the_loop(monkeypatc
     order = order[np.argsort(np.cumsum(jumps)[order], kind='stable')]
     stamps, chans, recv = stamps[order], chans[order], recv[order]
     one_by_one = []
-    feed = batch_module.BatchPath._observe_each
+    feed = batch_module._observe_each
 
-    def counted(self, stamps, *args):
+    def counted(mon, stamps, *args):
         one_by_one.append(stamps.size)
-        return feed(self, stamps, *args)
+        return feed(mon, stamps, *args)
 
-    monkeypatch.setattr(batch_module.BatchPath, '_observe_each', counted)
+    monkeypatch.setattr(batch_module, '_observe_each', counted)
     for window in (300_000, 2_000_000):
         one_by_one.clear()
         scalar, batch = _pair(3, 3, mati_ns=mati, rr_order=(0, 1, 2), persistent_n=4,

@@ -3,9 +3,11 @@
 - :mod:`~mati_monitor.monitor._events`: levels, events, status and snapshot records;
 - :mod:`~mati_monitor.monitor._settings`: :class:`MonitorSettings`, the channels;
 - :mod:`~mati_monitor.monitor._rules`: the elementwise rules both paths call;
-- :mod:`~mati_monitor.monitor._checks`: the per-event checks (classify, count, latch) both
-  paths call;
-- :mod:`~mati_monitor.monitor._core`: :class:`LoopMonitor` and its per-message path;
+- :mod:`~mati_monitor.monitor._parts`: the parts a monitor is composed of, each owning its
+  state (stamps, the sequence, the reorder buffer, the latches) and the rule objects with
+  their counters (intervals, round robin, persistence, delays) both paths call;
+- :mod:`~mati_monitor.monitor._core`: :class:`LoopMonitor` (composed of the parts) and its
+  per-message path;
 - :mod:`~mati_monitor.monitor._report`: its status and snapshot;
 - :mod:`~mati_monitor.monitor._batch`: its vectorised path (``observe_many``), with
   :mod:`~mati_monitor.monitor._arrays` (transmissions and their checks over released

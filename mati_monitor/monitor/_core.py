@@ -91,16 +91,33 @@ smallest persistence N the schedule seen so far satisfies; None until every node
 """
 
 import heapq
-from collections import deque
-from collections.abc import Sequence
+from collections.abc import Sequence as Seq
 
 import numpy as np
 
-from mati_monitor.monitor._batch import NO_EVENTS, BatchPath
-from mati_monitor.monitor._checks import Checks, append_event
-from mati_monitor.monitor._events import LEVELS, Event, Level, LevelChange, TimeReset, Violation
-from mati_monitor.monitor._quantiles import QuantileSketch
-from mati_monitor.monitor._report import Report
+from mati_monitor.monitor import _batch, _report
+from mati_monitor.monitor._events import (
+    LEVELS,
+    Event,
+    Level,
+    LevelChange,
+    LoopStatus,
+    MonitorSnapshot,
+    TimeReset,
+)
+from mati_monitor.monitor._parts import (
+    DELAY_BUFFER,
+    NO_EVENTS,
+    DelayRule,
+    IntervalRule,
+    Latches,
+    OrderRule,
+    PersistenceRule,
+    ReorderBuffer,
+    Sequence,
+    Stamps,
+    append_event,
+)
 from mati_monitor.monitor._rules import NEVER, jumps_back, level_code, silence_base, stamp_fault
 from mati_monitor.monitor._settings import (
     ChannelLike,
@@ -111,11 +128,7 @@ from mati_monitor.monitor._settings import (
 
 __all__ = ['LoopMonitor']
 
-#: Delays of the per-message path wait in a list of at most this many for their sketch.
-_DELAY_BUFFER = 1024
-
-
-class LoopMonitor(Checks, Report, BatchPath):
+class LoopMonitor:
     """Merge the channels of one loop into one transmission sequence and check its intervals.
 
     Memory is bounded (fixed histograms, a reorder buffer of at most ``reorder_capacity``
@@ -152,79 +165,37 @@ class LoopMonitor(Checks, Report, BatchPath):
     1
     """
 
-    __slots__ = (
-        'name', 'settings', '_channels', '_nodes', '_mati', '_warn', '_hold', '_window',
-        '_capacity', '_reset_threshold', '_tol', '_rr', '_rr_next', '_rr_pos', '_pn',
-        '_h_min', '_delay_limits',
-        '_started', '_unseen',
-        '_last', '_last_ch', '_newest', '_newest_ch', '_newest_base', '_clock', '_level',
-        '_error_until', '_warn_until', '_last_error', '_last_warn',
-        '_silence_for', '_gap_pending',
-        '_heap', '_arrivals', '_watermark', '_seq',
-        '_tx_mask', '_tx_chans', '_since', '_max_run', '_sent_nodes',
-        '_intervals', '_last_interval', '_transmissions', '_violations', '_warnings',
-        '_warn_intervals', '_persistence_errors', '_delay_warnings', '_short_intervals',
-        '_duplicates', '_late', '_zero_stamps', '_future', '_stale', '_resets',
-        '_order_errors', '_delays', '_delay_buffer', '_last_delay', '_max_delay',
-    )
+    __slots__ = ('name', 'settings', 'chans', 'nodes', 'stamps', 'seq', 'buffer', 'latches',
+                 'intervals', 'order', 'persistence', 'delays')
 
-    def __init__(self, name: str, channels: Sequence[ChannelLike],
+    def __init__(self, name: str, channels: Seq[ChannelLike],
                  settings: MonitorSettings) -> None:
-        self._channels = make_channels(name, channels, settings)
+        #: The channels' own states (:class:`~mati_monitor.monitor._settings.ChannelState`).
+        self.chans = make_channels(name, channels, settings)
         self.name = name
         self.settings = settings
         rr = settings.rr_order
-        # The node of each slot (a channel's bit in a transmission's node set).
-        self._nodes = rr if rr is not None else tuple(sorted({c.node for c in self._channels}))
-        # The position due after each position of the cyclic order.
-        self._rr_next = () if rr is None else tuple((pos + 1) % len(rr) for pos in range(len(rr)))
-        self._rr = rr
-        self._pn = settings.persistent_n
-        self._h_min = settings.h_min_ns
-        self._delay_limits = tuple(
-            (limit, cause) for limit, cause in ((settings.max_delay_ns, 'max_delay'),
-                                                (settings.mad_ns, 'mad'))
-            if limit is not None)
-        self._mati = settings.mati_ns
-        self._warn = settings.warn_ns
-        self._hold = settings.error_hold_ns
-        self._window = settings.reorder_window_ns
-        self._capacity = settings.reorder_capacity
-        self._reset_threshold = settings.reset_threshold_ns
-        self._tol = settings.stamp_tolerance_ns
-        self._started = not settings.start_when_all_channels
-        self._unseen = len(self._channels)
-        self._intervals = QuantileSketch()
-        self._delays = QuantileSketch()
-        self._delay_buffer = []
-        self._last_delay = self._max_delay = None
-        self._level = Level.STALE
-        self._transmissions = self._violations = self._warnings = 0
-        self._warn_intervals = self._persistence_errors = 0
-        self._delay_warnings = self._short_intervals = 0
-        self._duplicates = self._late = self._zero_stamps = 0
-        self._future = self._stale = self._resets = self._order_errors = 0
-        self._max_run = self._sent_nodes = 0
-        self._last_error = self._last_warn = self._last_interval = None
-        self._heap = []
-        self._arrivals = deque()
-        self._seq = 0
-        self._gap_pending = deque()
-        self._error_until = self._warn_until = self._clock = NEVER
-        self._restart()
+        #: The node of each slot (a channel's bit in a transmission's node set).
+        self.nodes = rr if rr is not None else tuple(sorted({c.node for c in self.chans}))
+        # The parts, each owning its state (mati_monitor.monitor._parts).
+        self.stamps = Stamps(settings, len(self.chans))
+        self.seq = Sequence()
+        self.buffer = ReorderBuffer(settings)
+        self.latches = Latches(settings)
+        self.intervals = IntervalRule(name, settings, self.latches)
+        self.order = OrderRule(name, settings, self.latches)
+        self.persistence = PersistenceRule(name, settings, self.nodes, self.latches)
+        self.delays = DelayRule(name, settings, self.latches)
 
     def _restart(self) -> None:
-        """Start a new transmission sequence (at construction and after a time reset)."""
-        self._last = self._last_ch = None
-        self._newest = self._newest_ch = self._newest_base = None
-        self._rr_pos = None
-        self._silence_for = None
-        self._gap_pending.clear()
-        self._watermark = 0
-        self._tx_mask = 0
-        self._tx_chans = []
-        self._since = None
-        for chan in self._channels:
+        """Start a new transmission sequence (after a time reset); the counts go on."""
+        self.seq.restart()
+        self.buffer.restart()
+        self.order.pos = None
+        self.intervals.silence_for = None
+        self.intervals.gap_pending.clear()
+        self.persistence.since = None
+        for chan in self.chans:
             chan.last_stamp = None
 
     # ------------------------------------------------------------------ properties
@@ -232,28 +203,28 @@ class LoopMonitor(Checks, Report, BatchPath):
     @property
     def channels(self) -> tuple[ChannelSpec, ...]:
         """The channels, in ``channel_index`` order."""
-        return tuple(ChannelSpec(chan.name, chan.node) for chan in self._channels)
+        return tuple(ChannelSpec(chan.name, chan.node) for chan in self.chans)
 
     @property
     def level(self) -> Level:
         """The level last reported by a :class:`LevelChange`."""
-        return self._level
+        return self.seq.level
 
     @property
     def mati_ns(self) -> int:
         """The MATI checked against."""
-        return self._mati
+        return self.intervals.mati
 
     @property
     def transmissions(self) -> int:
         """How many transmissions of the merged sequence have been used so far."""
-        return self._transmissions
+        return self.seq.transmissions
 
     @property
     def newest_ns(self) -> int | None:
         """The newest stamp of the current sequence (None before any, and after a reset
         until the next stamp); :meth:`status` at it gives the state at the last message."""
-        return self._newest
+        return self.seq.newest
 
     # ------------------------------------------------------------------ hot path
 
@@ -283,51 +254,54 @@ class LoopMonitor(Checks, Report, BatchPath):
         """
         if channel_index < 0:
             raise IndexError(f'loop {self.name!r}: channel index {channel_index} < 0')
-        chan = self._channels[channel_index]
+        chan = self.chans[channel_index]
         chan.messages += 1
+        # The parts as locals: one attribute lookup per use, as with plain slots.
+        stamps = self.stamps
         if stamp_ns <= 0:
             chan.zero_stamps += 1
-            self._zero_stamps += 1
+            stamps.zero += 1
             return NO_EVENTS
-        future, stale = stamp_fault(stamp_ns, recv_ns, self._tol)
+        future, stale = stamp_fault(stamp_ns, recv_ns, stamps.tolerance)
         if future or stale:
             if future:
                 chan.future_stamps += 1
-                self._future += 1
+                stamps.future += 1
             else:
                 chan.stale_stamps += 1
-                self._stale += 1
+                stamps.stale += 1
             return NO_EVENTS
-        if not self._started:
+        if not stamps.started:
             if not chan.seen:
                 chan.seen = True
-                self._unseen -= 1
-            if self._unseen:
+                stamps.unseen -= 1
+            if stamps.unseen:
                 return NO_EVENTS
-            self._started = True
+            stamps.started = True
         chan_last = chan.last_stamp
         if stamp_ns == chan_last:
             chan.duplicates += 1
-            self._duplicates += 1
+            stamps.duplicates += 1
             return NO_EVENTS
         events = None
-        newest = self._newest
-        if newest is not None and jumps_back(newest, stamp_ns, self._reset_threshold):
+        seq, delays, buffer = self.seq, self.delays, self.buffer
+        newest = seq.newest
+        if newest is not None and jumps_back(newest, stamp_ns, stamps.reset_threshold):
             events = self._reset(stamp_ns, channel_index)
             chan_last = newest = None
         delay = recv_ns - stamp_ns
-        self._last_delay = delay
-        if self._max_delay is None or delay > self._max_delay:
-            self._max_delay = delay
+        delays.last = delay
+        if delays.max is None or delay > delays.max:
+            delays.max = delay
         if chan.max_delay is None or delay > chan.max_delay:
             chan.max_delay = delay
         # Added to the sketch in bulk (a histogram does not depend on the order).
-        buffer = self._delay_buffer
-        buffer.append(delay if delay > 0 else 0)
-        if len(buffer) >= _DELAY_BUFFER:
-            self._drain_delays()
-        if self._delay_limits:
-            events = self._delay_events(stamp_ns, delay, chan.name, events)
+        pending = delays.buffer
+        pending.append(delay if delay > 0 else 0)
+        if len(pending) >= DELAY_BUFFER:
+            delays.drain()
+        if delays.limits:
+            events = delays.events(stamp_ns, delay, chan.name, events)
         # The channel's own intervals, in its arrival order.
         if chan_last is None:
             chan.last_stamp = stamp_ns
@@ -336,98 +310,93 @@ class LoopMonitor(Checks, Report, BatchPath):
             chan.last_interval = interval
             chan.sketch.add(interval)
             chan.last_stamp = stamp_ns
-        if self._window:
+        if buffer.window:
             events = self._expire(recv_ns, events)
-        last = self._last
+        last = seq.last
         if last is not None and stamp_ns <= last:
             # Equal: the same transmission seen on another channel. Older: too late to merge.
             if stamp_ns < last:
-                self._late += 1
-            elif self._tx_mask:
+                stamps.late += 1
+            elif seq.tx_mask:
                 self._join(channel_index)
             return self._level_events(events) if events else NO_EVENTS
         if newest is None or stamp_ns > newest:
-            self._newest = newest = stamp_ns
-            self._newest_ch = channel_index
-            self._newest_base = silence_base(stamp_ns, recv_ns)
-        if self._window:
-            heapq.heappush(self._heap, (stamp_ns, self._seq, channel_index))
-            self._seq += 1
-            arrivals = self._arrivals
-            arrivals.append((recv_ns + self._window, stamp_ns))
-            if len(arrivals) > self._capacity:
+            seq.newest = newest = stamp_ns
+            seq.newest_ch = channel_index
+            seq.newest_base = silence_base(stamp_ns, recv_ns)
+        if buffer.window:
+            heapq.heappush(buffer.heap, (stamp_ns, buffer.count, channel_index))
+            buffer.count += 1
+            arrivals = buffer.arrivals
+            arrivals.append((recv_ns + buffer.window, stamp_ns))
+            if len(arrivals) > buffer.capacity:
                 stamp = arrivals.popleft()[1]
-                if stamp > self._watermark:
-                    self._watermark = stamp
-                events = self._release_upto(self._watermark, events)
+                if stamp > buffer.watermark:
+                    buffer.watermark = stamp
+                events = self._release_upto(buffer.watermark, events)
         else:
             events = self._release(stamp_ns, channel_index, events)
-        if self._newest_base > self._clock:
-            self._clock = self._newest_base
+        if seq.newest_base > seq.clock:
+            seq.clock = seq.newest_base
         return self._level_events(events)
-
-    def _drain_delays(self) -> QuantileSketch:
-        """Add the buffered delays to their sketch; return it."""
-        if self._delay_buffer:
-            self._delays.update(np.array(self._delay_buffer, dtype=np.int64))
-            self._delay_buffer.clear()
-        return self._delays
 
     def _level_events(self, events: list | None) -> tuple[Event, ...]:
         """Append a LevelChange if the level at the monitor's clock moved; return the tuple."""
-        level = self._level_at(self._clock)
-        if level is not self._level:
-            change = LevelChange(self.name, self._level, level, self._clock)
-            self._level = level
+        level = self.level_at(self.seq.clock)
+        if level is not self.seq.level:
+            change = LevelChange(self.name, self.seq.level, level, self.seq.clock)
+            self.seq.level = level
             if events is None:
                 return (change,)
             events.append(change)
         return tuple(events) if events else NO_EVENTS
 
-    def _level_at(self, now_ns: int) -> Level:
-        base = self._newest_base
+    def level_at(self, now_ns: int) -> Level:
+        """The level at ``now_ns`` (stamp clock) from the sequence and the latches."""
+        base = self.seq.newest_base
         if base is None:
-            if self._transmissions == 0:
+            if self.seq.transmissions == 0:
                 return Level.STALE
             gap = NEVER  # after a time reset, before the next stamp: only the latches count
         else:
             gap = now_ns - base
-        return LEVELS[level_code(gap, now_ns, self._error_until, self._warn_until, self._mati,
-                                 self._warn)]
+        latches, intervals = self.latches, self.intervals
+        return LEVELS[level_code(gap, now_ns, latches.error_until, latches.warn_until,
+                                 intervals.mati, intervals.warn)]
 
     def _join(self, channel_index: int) -> None:
         """A message with the open transmission's stamp: its node joins the transmission."""
-        self._tx_mask |= 1 << self._channels[channel_index].slot
-        self._tx_chans.append(channel_index)
+        self.seq.tx_mask |= 1 << self.chans[channel_index].slot
+        self.seq.tx_chans.append(channel_index)
 
     def _release(self, stamp_ns: int, channel_index: int, events: list | None) -> list | None:
         """Use one transmission of the merged sequence (stamps arrive here increasing)."""
         events = self._close(events)
-        last = self._last
-        self._transmissions += 1
-        self._last = stamp_ns
-        prev_index = self._last_ch
-        self._last_ch = channel_index
-        chan = self._channels[channel_index]
-        self._tx_mask = 1 << chan.slot
-        self._tx_chans = [channel_index]
-        if self._since is None:
-            self._since = [0] * len(self._nodes)
+        last = self.seq.last
+        self.seq.transmissions += 1
+        self.seq.last = stamp_ns
+        prev_index = self.seq.last_ch
+        self.seq.last_ch = channel_index
+        chan = self.chans[channel_index]
+        self.seq.tx_mask = 1 << chan.slot
+        self.seq.tx_chans = [channel_index]
+        if self.persistence.since is None:
+            self.persistence.since = [0] * len(self.nodes)
         if last is None:
             return events
         interval = stamp_ns - last
-        self._last_interval = interval
-        self._intervals.add(interval)
-        pending = self._gap_pending
+        self.intervals.last = interval
+        self.intervals.sketch.add(interval)
+        pending = self.intervals.gap_pending
         closes_gap = bool(pending) and pending[0] == last
         if closes_gap:
             pending.popleft()
-        event = self._interval_event(stamp_ns, last, interval, chan.name,
-                                     self._channels[prev_index].name, closes_gap)
+        event = self.intervals.classify(stamp_ns, last, interval, chan.name,
+                                     self.chans[prev_index].name, closes_gap)
         if event is not None:
             events = append_event(events, event)
-        if self._h_min is not None and interval < self._h_min:
-            events = append_event(events, self._short_event(stamp_ns, last, interval,
+        if self.intervals.h_min is not None and interval < self.intervals.h_min:
+            events = append_event(events, self.intervals.short_event(stamp_ns, last, interval,
                                                             chan.name))
         return events
 
@@ -435,56 +404,73 @@ class LoopMonitor(Checks, Report, BatchPath):
 
     def _expire(self, recv_ns: int, events: list | None) -> list | None:
         """Release the arrivals whose hold ended by ``recv_ns`` (and all older stamps)."""
-        arrivals = self._arrivals
+        arrivals = self.buffer.arrivals
         if not arrivals or arrivals[0][0] > recv_ns:
             return events
-        mark = self._watermark
+        mark = self.buffer.watermark
         while arrivals and arrivals[0][0] <= recv_ns:
             stamp = arrivals.popleft()[1]
             if stamp > mark:
                 mark = stamp
-        self._watermark = mark
+        self.buffer.watermark = mark
         return self._release_upto(mark, events)
 
     def _release_upto(self, mark: int, events: list | None) -> list | None:
-        heap = self._heap
+        heap = self.buffer.heap
         while heap and heap[0][0] <= mark:
             stamp, _, index = heapq.heappop(heap)
-            if self._last is not None and stamp <= self._last:
+            if self.seq.last is not None and stamp <= self.seq.last:
                 # Same stamp from another channel, buffered together: one transmission.
-                if stamp == self._last and self._tx_mask:
+                if stamp == self.seq.last and self.seq.tx_mask:
                     self._join(index)
                 continue
             events = self._release(stamp, index, events)
         return events
 
     def _release_all(self, events: list | None) -> list | None:
-        self._arrivals.clear()
-        if self._heap:
-            events = self._release_upto(max(entry[0] for entry in self._heap), events)
-        if self._last is not None and self._last > self._watermark:
-            self._watermark = self._last
+        self.buffer.arrivals.clear()
+        if self.buffer.heap:
+            events = self._release_upto(max(entry[0] for entry in self.buffer.heap), events)
+        if self.seq.last is not None and self.seq.last > self.buffer.watermark:
+            self.buffer.watermark = self.seq.last
         return events
 
     def _reset(self, stamp_ns: int, channel_index: int) -> list:
         """The clock jumped back to ``stamp_ns``: close the old sequence, start a new one."""
         events = self._close(self._release_all(None)) or []
-        old_newest = self._newest
+        old_newest = self.seq.newest
         events.append(TimeReset(self.name, stamp_ns, old_newest, old_newest - stamp_ns,
-                                self._channels[channel_index].name))
-        self._resets += 1
+                                self.chans[channel_index].name))
+        self.stamps.resets += 1
         # Keep what is left of the latches, moved onto the new time line.
-        clock = max(self._clock, self._newest_base)
+        clock = max(self.seq.clock, self.seq.newest_base)
         shift = stamp_ns - clock
         # Expired latches are dropped: moved by the jump they would come alive again.
-        self._error_until = self._error_until + shift if self._error_until > clock else NEVER
-        self._warn_until = self._warn_until + shift if self._warn_until > clock else NEVER
-        if clock - self._newest_base > self._mati:
+        latches = self.latches
+        latches.error_until = latches.error_until + shift if latches.error_until > clock else NEVER
+        latches.warn_until = latches.warn_until + shift if latches.warn_until > clock else NEVER
+        if clock - self.seq.newest_base > self.intervals.mati:
             # A silence was in progress when the clock jumped: hold ERROR from here.
-            self._error_until = max(self._error_until, stamp_ns + self._hold)
-        self._clock = stamp_ns
+            self.latches.error_until = max(self.latches.error_until, stamp_ns + self.latches.hold)
+        self.seq.clock = stamp_ns
         self._restart()
         return events
+
+    def _close(self, events: list | None) -> list | None:
+        """Close the open transmission: its round-robin order and the persistence counts.
+
+        Messages with its stamp may join a transmission until the next one is used, so its
+        node set is final only now (the next transmission, a time reset or ``flush``).
+        """
+        seq = self.seq
+        nodes = seq.tx_mask
+        if not nodes:
+            return events
+        stamp, chans = seq.last, seq.tx_chans
+        seq.tx_mask = 0
+        if self.order.rr is not None:
+            events = self.order.check(stamp, nodes, chans, self.chans, events)
+        return self.persistence.close(stamp, nodes, self.chans[chans[0]].name, events)
 
     # ------------------------------------------------------------------ clock-driven calls
 
@@ -509,19 +495,16 @@ class LoopMonitor(Checks, Report, BatchPath):
         tuple of Event
         """
         events = None
-        if recv_ns is not None and self._window:
+        if recv_ns is not None and self.buffer.window:
             events = self._expire(recv_ns, events)
-        if now_ns > self._clock:
-            self._clock = now_ns
-        newest, base = self._newest, self._newest_base
-        if newest is not None and now_ns - base > self._mati and self._silence_for != newest:
-            self._silence_for = newest
-            self._gap_pending.append(newest)
-            self._violations += 1
-            event = Violation('silence', self.name, base + self._mati, newest, now_ns - base,
-                              self._mati, None, self._channels[self._newest_ch].name)
-            self._last_error = event
-            events = append_event(events, event)
+        if now_ns > self.seq.clock:
+            self.seq.clock = now_ns
+        newest, base = self.seq.newest, self.seq.newest_base
+        intervals = self.intervals
+        if newest is not None and now_ns - base > intervals.mati and \
+                intervals.silence_for != newest:
+            events = append_event(events, intervals.silence(
+                newest, base, now_ns, self.chans[self.seq.newest_ch].name))
         return self._level_events(events)
 
     def deadline_ns(self) -> int | None:
@@ -534,10 +517,10 @@ class LoopMonitor(Checks, Report, BatchPath):
             the MATI), or None before any stamp and after the current silence has been
             reported.
         """
-        newest = self._newest
-        if newest is None or self._silence_for == newest:
+        newest = self.seq.newest
+        if newest is None or self.intervals.silence_for == newest:
             return None
-        return self._newest_base + self._mati + 1
+        return self.seq.newest_base + self.intervals.mati + 1
 
     def next_wakeup_ns(self) -> int | None:
         """Earliest future time at which the level may change without a new message.
@@ -546,13 +529,14 @@ class LoopMonitor(Checks, Report, BatchPath):
         or the end of the error / warn hold; None if nothing is pending. A node's timer armed
         for it keeps :class:`LevelChange` events timely.
         """
-        clock = self._clock
-        candidates = [t for t in (self._error_until, self._warn_until) if t > clock]
+        clock = self.seq.clock
+        latches = self.latches
+        candidates = [t for t in (latches.error_until, latches.warn_until) if t > clock]
         deadline = self.deadline_ns()
         if deadline is not None:
             candidates.append(deadline)
-            if self._newest_base + self._warn > clock:
-                candidates.append(self._newest_base + self._warn)
+            if self.seq.newest_base + self.intervals.warn > clock:
+                candidates.append(self.seq.newest_base + self.intervals.warn)
         return min(candidates) if candidates else None
 
     def flush(self, now_ns: int | None = None) -> tuple[Event, ...]:
@@ -571,3 +555,33 @@ class LoopMonitor(Checks, Report, BatchPath):
         if now_ns is not None:
             events = events + self.check_deadline(now_ns)
         return events
+
+    # ------------------------------------------------------------------ the other paths
+
+    def observe_many(self, stamps_ns: np.ndarray, channel_idx: np.ndarray, recv_ns: np.ndarray,
+                     *, used: np.ndarray | None = None) -> tuple[Event, ...]:
+        """Feed many messages at once, with the result of :meth:`observe` on each in turn.
+
+        The vectorised path (:func:`mati_monitor.monitor._batch.observe_many`): the same
+        parts and rule objects, found from arrays; see there for the parameters.
+        """
+        return _batch.observe_many(self, stamps_ns, channel_idx, recv_ns, used=used)
+
+    def observed_n(self) -> int | None:
+        """1 + the most transmissions of other nodes between two of one node's, or None."""
+        return self.persistence.observed_n(self.seq.tx_mask)
+
+    def status(self, now_ns: int) -> LoopStatus:
+        """Return a snapshot of the loop at ``now_ns`` (stamp clock); changes nothing.
+
+        The level is the one :meth:`check_deadline` would report at ``now_ns``; a silence in
+        progress that is not reported yet is already included in ``violations``.
+        """
+        return _report.status(self, now_ns)
+
+    def snapshot(self) -> MonitorSnapshot:
+        """Return the complete state (counts, statistics, latches, level, buffers).
+
+        Two monitors with equal snapshots behave alike from then on.
+        """
+        return _report.snapshot(self)

@@ -9,120 +9,103 @@ from mati_monitor.monitor._events import (
 from mati_monitor.monitor._rules import NEVER
 from mati_monitor.monitor._text import status_message
 
-__all__ = ['Report']
+__all__ = ['status', 'snapshot']
 
 
-class Report:
-    """Mixin of :class:`~mati_monitor.monitor.LoopMonitor`: :meth:`status`, :meth:`snapshot`.
 
-    Both only read the monitor's state.
+def status(mon, now_ns: int) -> LoopStatus:
+    """Return a snapshot of the loop at ``now_ns`` (stamp clock); changes nothing.
+
+    The level is the one :meth:`check_deadline` would report at ``now_ns``; a silence in
+    progress that is not reported yet is already included in ``violations``.
     """
+    level = mon.level_at(now_ns)
+    observed_n = mon.persistence.observed_n(mon.seq.tx_mask)
+    newest, base = mon.seq.newest, mon.seq.newest_base
+    pending = (newest is not None and now_ns - base > mon.intervals.mati
+               and mon.intervals.silence_for != newest)
+    sketch = mon.intervals.sketch
+    p50, p99 = sketch.quantiles((0.5, 0.99))
+    channels = tuple(
+        ChannelStatus(chan.name, chan.node, chan.messages, chan.duplicates,
+                      chan.zero_stamps, chan.last_interval, chan.sketch.max,
+                      chan.sketch.mean, chan.sketch.quantile(0.99), chan.future_stamps,
+                      chan.stale_stamps, chan.max_delay)
+        for chan in mon.chans)
+    waiting = () if mon.stamps.started else tuple(
+        chan.name for chan in mon.chans if not chan.seen)
+    message = status_message(
+        level, now_ns, mati_ns=mon.intervals.mati, warn_ns=mon.intervals.warn,
+        warn_ratio=mon.settings.warn_ratio, newest_ns=newest, silence_from_ns=base,
+        max_interval_ns=sketch.max, violations=mon.intervals.violations,
+        zero_stamps=mon.stamps.zero, counts=_warn_counts(mon),
+        rejected=(mon.stamps.future, mon.stamps.stale), waiting_for=waiting,
+        last_error=mon.latches.last_error, last_warn=mon.latches.last_warn)
+    return LoopStatus(
+        name=mon.name, level=level, message=message,
+        now_ns=now_ns, mati_ns=mon.intervals.mati, warn_ns=mon.intervals.warn,
+        transmissions=mon.seq.transmissions, last_interval_ns=mon.intervals.last,
+        max_interval_ns=sketch.max, mean_interval_ns=sketch.mean,
+        p50_interval_ns=p50, p99_interval_ns=p99,
+        violations=mon.intervals.violations + pending, warnings=mon.latches.warnings,
+        worst_ratio=None if sketch.max is None else sketch.max / mon.intervals.mati,
+        since_last_ns=None if newest is None else now_ns - newest,
+        duplicates=mon.stamps.duplicates, late=mon.stamps.late, zero_stamps=mon.stamps.zero,
+        resets=mon.stamps.resets, order_errors=mon.order.errors, buffered=len(mon.buffer.heap),
+        channels=channels, started=mon.stamps.started, waiting_for=waiting,
+        future_stamps=mon.stamps.future, stale_stamps=mon.stamps.stale,
+        warn_intervals=mon.intervals.warn_intervals, persistence_errors=mon.persistence.errors,
+        delay_warnings=mon.delays.warnings, short_intervals=mon.intervals.short,
+        observed_n=observed_n, last_delay_ns=mon.delays.last,
+        mati_observed_ns=mon.settings.mati_for_n(observed_n),
+        max_delay_ns=mon.delays.max,
+        p99_delay_ns=None if mon.delays.last is None
+        else mon.delays.drain().quantile(0.99))
 
-    __slots__ = ()
+def _warn_counts(mon) -> dict[str, int]:
+    """The WARN events by cause (their sum is ``warnings``)."""
+    return {'warn_intervals': mon.intervals.warn_intervals, 'order_errors': mon.order.errors,
+            'persistence_errors': mon.persistence.errors,
+            'delay_warnings': mon.delays.warnings,
+            'short_intervals': mon.intervals.short}
 
-    def observed_n(self) -> int | None:
-        """1 + the most transmissions of other nodes between two of one node's, or None.
+def snapshot(mon) -> MonitorSnapshot:
+    """Return the complete state of the monitor (counts, statistics, latches, level).
 
-        Open runs (since each node's last transmission) are included; None until every
-        node has sent once (the open transmission counts).
-        """
-        if (self._sent_nodes | self._tx_mask) != (1 << len(self._nodes)) - 1:
-            return None
-        return 1 + self._max_run
+    Unlike :meth:`status` it includes the inner state (latches, the reorder buffer,
+    the histograms, the open transmission); two monitors with equal snapshots behave
+    alike from then on.
+    """
+    def when(ns: int) -> int | None:
+        return None if ns == NEVER else ns
 
-    def status(self, now_ns: int) -> LoopStatus:
-        """Return a snapshot of the loop at ``now_ns`` (stamp clock); changes nothing.
-
-        The level is the one :meth:`check_deadline` would report at ``now_ns``; a silence in
-        progress that is not reported yet is already included in ``violations``.
-        """
-        level = self._level_at(now_ns)
-        observed_n = self.observed_n()
-        newest, base = self._newest, self._newest_base
-        pending = (newest is not None and now_ns - base > self._mati
-                   and self._silence_for != newest)
-        sketch = self._intervals
-        p50, p99 = sketch.quantiles((0.5, 0.99))
-        channels = tuple(
-            ChannelStatus(chan.name, chan.node, chan.messages, chan.duplicates,
-                          chan.zero_stamps, chan.last_interval, chan.sketch.max,
-                          chan.sketch.mean, chan.sketch.quantile(0.99), chan.future_stamps,
-                          chan.stale_stamps, chan.max_delay)
-            for chan in self._channels)
-        waiting = () if self._started else tuple(
-            chan.name for chan in self._channels if not chan.seen)
-        message = status_message(
-            level, now_ns, mati_ns=self._mati, warn_ns=self._warn,
-            warn_ratio=self.settings.warn_ratio, newest_ns=newest, silence_from_ns=base,
-            max_interval_ns=sketch.max, violations=self._violations,
-            zero_stamps=self._zero_stamps, counts=self._warn_counts(),
-            rejected=(self._future, self._stale), waiting_for=waiting,
-            last_error=self._last_error, last_warn=self._last_warn)
-        return LoopStatus(
-            name=self.name, level=level, message=message,
-            now_ns=now_ns, mati_ns=self._mati, warn_ns=self._warn,
-            transmissions=self._transmissions, last_interval_ns=self._last_interval,
-            max_interval_ns=sketch.max, mean_interval_ns=sketch.mean,
-            p50_interval_ns=p50, p99_interval_ns=p99,
-            violations=self._violations + pending, warnings=self._warnings,
-            worst_ratio=None if sketch.max is None else sketch.max / self._mati,
-            since_last_ns=None if newest is None else now_ns - newest,
-            duplicates=self._duplicates, late=self._late, zero_stamps=self._zero_stamps,
-            resets=self._resets, order_errors=self._order_errors, buffered=len(self._heap),
-            channels=channels, started=self._started, waiting_for=waiting,
-            future_stamps=self._future, stale_stamps=self._stale,
-            warn_intervals=self._warn_intervals, persistence_errors=self._persistence_errors,
-            delay_warnings=self._delay_warnings, short_intervals=self._short_intervals,
-            observed_n=observed_n, last_delay_ns=self._last_delay,
-            mati_observed_ns=self.settings.mati_for_n(observed_n),
-            max_delay_ns=self._max_delay,
-            p99_delay_ns=None if self._last_delay is None
-            else self._drain_delays().quantile(0.99))
-
-    def _warn_counts(self) -> dict[str, int]:
-        """The WARN events by cause (their sum is ``warnings``)."""
-        return {'warn_intervals': self._warn_intervals, 'order_errors': self._order_errors,
-                'persistence_errors': self._persistence_errors,
-                'delay_warnings': self._delay_warnings,
-                'short_intervals': self._short_intervals}
-
-    def snapshot(self) -> MonitorSnapshot:
-        """Return the complete state of the monitor (counts, statistics, latches, level).
-
-        Unlike :meth:`status` it includes the inner state (latches, the reorder buffer,
-        the histograms, the open transmission); two monitors with equal snapshots behave
-        alike from then on.
-        """
-        def when(ns: int) -> int | None:
-            return None if ns == NEVER else ns
-
-        return MonitorSnapshot(
-            level=self._level, clock_ns=when(self._clock),
-            transmissions=self._transmissions, violations=self._violations,
-            warnings=self._warnings, duplicates=self._duplicates, late=self._late,
-            zero_stamps=self._zero_stamps, resets=self._resets,
-            order_errors=self._order_errors, last_ns=self._last, last_channel=self._last_ch,
-            newest_ns=self._newest, newest_channel=self._newest_ch,
-            last_interval_ns=self._last_interval, error_until_ns=when(self._error_until),
-            warn_until_ns=when(self._warn_until), last_error=self._last_error,
-            last_warn=self._last_warn, silence_reported_for_ns=self._silence_for,
-            gaps_pending=tuple(self._gap_pending), rr_position=self._rr_pos,
-            buffered=tuple(sorted(self._heap)), arrivals=tuple(self._arrivals),
-            watermark_ns=self._watermark, arrival_count=self._seq,
-            intervals=self._intervals.snapshot(),
-            channels=tuple(
-                ChannelSnapshot(chan.name, chan.node, chan.rr_pos, chan.last_stamp,
-                                chan.last_interval, chan.messages, chan.duplicates,
-                                chan.zero_stamps, chan.sketch.snapshot(), chan.slot,
-                                chan.future_stamps, chan.stale_stamps, chan.max_delay,
-                                chan.seen)
-                for chan in self._channels),
-            started=self._started, future_stamps=self._future, stale_stamps=self._stale,
-            warn_intervals=self._warn_intervals, persistence_errors=self._persistence_errors,
-            delay_warnings=self._delay_warnings, short_intervals=self._short_intervals,
-            newest_base_ns=self._newest_base, open_nodes=self._tx_mask,
-            open_channels=tuple(self._tx_chans) if self._tx_mask else (),
-            since=None if self._since is None else tuple(self._since),
-            max_run=self._max_run, sent_nodes=self._sent_nodes,
-            last_delay_ns=self._last_delay, max_delay_ns=self._max_delay,
-            delays=self._drain_delays().snapshot())
+    return MonitorSnapshot(
+        level=mon.seq.level, clock_ns=when(mon.seq.clock),
+        transmissions=mon.seq.transmissions, violations=mon.intervals.violations,
+        warnings=mon.latches.warnings, duplicates=mon.stamps.duplicates, late=mon.stamps.late,
+        zero_stamps=mon.stamps.zero, resets=mon.stamps.resets,
+        order_errors=mon.order.errors, last_ns=mon.seq.last, last_channel=mon.seq.last_ch,
+        newest_ns=mon.seq.newest, newest_channel=mon.seq.newest_ch,
+        last_interval_ns=mon.intervals.last, error_until_ns=when(mon.latches.error_until),
+        warn_until_ns=when(mon.latches.warn_until), last_error=mon.latches.last_error,
+        last_warn=mon.latches.last_warn, silence_reported_for_ns=mon.intervals.silence_for,
+        gaps_pending=tuple(mon.intervals.gap_pending), rr_position=mon.order.pos,
+        buffered=tuple(sorted(mon.buffer.heap)), arrivals=tuple(mon.buffer.arrivals),
+        watermark_ns=mon.buffer.watermark, arrival_count=mon.buffer.count,
+        intervals=mon.intervals.sketch.snapshot(),
+        channels=tuple(
+            ChannelSnapshot(chan.name, chan.node, chan.rr_pos, chan.last_stamp,
+                            chan.last_interval, chan.messages, chan.duplicates,
+                            chan.zero_stamps, chan.sketch.snapshot(), chan.slot,
+                            chan.future_stamps, chan.stale_stamps, chan.max_delay,
+                            chan.seen)
+            for chan in mon.chans),
+        started=mon.stamps.started, future_stamps=mon.stamps.future, stale_stamps=mon.stamps.stale,
+        warn_intervals=mon.intervals.warn_intervals, persistence_errors=mon.persistence.errors,
+        delay_warnings=mon.delays.warnings, short_intervals=mon.intervals.short,
+        newest_base_ns=mon.seq.newest_base, open_nodes=mon.seq.tx_mask,
+        open_channels=tuple(mon.seq.tx_chans) if mon.seq.tx_mask else (),
+        since=None if mon.persistence.since is None else tuple(mon.persistence.since),
+        max_run=mon.persistence.max_run, sent_nodes=mon.persistence.sent_nodes,
+        last_delay_ns=mon.delays.last, max_delay_ns=mon.delays.max,
+        delays=mon.delays.drain().snapshot())
