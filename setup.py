@@ -35,6 +35,7 @@ setup(
         # mati fleet --engine ray: a local Ray instance, a cluster, Ray Client (ray://)
         'fleet': ['ray[client]>=2.9'],
     },
+    package_data={package_name: ['py.typed']},
     zip_safe=True,
     maintainer='mati_monitor developers',
     maintainer_email='mati_monitor@example.com',
@@ -44,6 +45,10 @@ setup(
         'console_scripts': [
             'mati = mati_monitor.cli.main:main',
             'mati_monitor = mati_monitor.ros.node:main',
+            # The demo's nodes, as ros2/demos registers talker and listener.
+            'mati_demo_plant = mati_monitor.demo.nodes:plant_main',
+            'mati_demo_network = mati_monitor.demo.nodes:network_main',
+            'mati_demo_controller = mati_monitor.demo.nodes:controller_main',
         ],
     },
 )

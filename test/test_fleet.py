@@ -376,7 +376,7 @@ def test_histogram_bins_from_one_hold_exactly_the_violations(tmp_path):
     from mati_monitor.fleet._task import HIST_STEP
     from mati_monitor.loops import load_loops
     from mati_monitor.plan import plan_loop
-    from mati_monitor.replay._replay import replay_bags
+    from mati_monitor.replay import replay_bags
 
     mati_ns = 300 * MS
     steps = [REGULAR] * 5 + [mati_ns, mati_ns + 1, REGULAR, 3 * mati_ns, 1] + [REGULAR] * 3

@@ -14,7 +14,7 @@ from test_replay_verdict import _with_status
 from mati_monitor.loops import load_loops
 from mati_monitor.plan import plan_loop
 from mati_monitor.plots import demo_figure, replay_figure
-from mati_monitor.replay._replay import replay_bags
+from mati_monitor.replay import replay_bags
 
 
 def _rr_bag(tmp_path):

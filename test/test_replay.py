@@ -25,7 +25,7 @@ from mati_monitor.bag import VIOLATION_METADATA, BagWriter, EventRecorder
 from mati_monitor.cli.main import main
 from mati_monitor.loops import load_loops
 from mati_monitor.monitor import Violation
-from mati_monitor.replay._replay import TABLE_VIOLATIONS, json_safe, replay_bags, report_json
+from mati_monitor.replay import TABLE_VIOLATIONS, json_safe, replay_bags, report_json
 from mati_monitor.units import NS_PER_S
 
 MS = 1_000_000

@@ -162,7 +162,7 @@ def best_of(paper_mati_s: float | None, result) -> Best | None:
     asked for (``certify.mad`` lists 0, the default) or the discrete method did not run. So
     ``mad: [0.1]`` means "monitor delays up to 0.1 s": the plan then uses the discrete point
     and checks delays against its MAD. On a tie the paper's method is kept (it needs no
-    h_min), between discrete points the larger MAD (docs "Two certificates").
+    h_min), between discrete points the larger MAD (docs/certificates.md).
     """
     point = best_point(result)
     paper = paper_mati_s if paper_mati_s is not None and paper_mati_s > 0.0 else None

@@ -59,7 +59,7 @@ def step_float(text: str) -> float:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Arguments of ``mati certify``."""
-    parser.add_argument('model', type=Path, help='model file (YAML, see README)')
+    parser.add_argument('model', type=Path, help='model file (YAML, see docs/certify.md)')
     parser.add_argument('--delta', type=positive_float, nargs='+', metavar='D',
                         help="decay rate(s) delta to certify (default: the model's "
                              'certify.delta)')

@@ -1,10 +1,10 @@
 """``mati replay BAG... --config LOOPS.yaml``: check recorded bags against the certified MATI.
 
 Each loop of the config gets the verdict the live node would have given (see
-:mod:`mati_monitor.replay._replay`): a table per loop and a verdict line, or one JSON document with
+:mod:`mati_monitor.replay`): a table per loop and a verdict line, or one JSON document with
 ``--json``; ``--plot`` draws the interval timeline and a histogram per loop.
 
-Exit codes (the policy of :mod:`mati_monitor.replay._report`): 0 OK (no violation, no broken
+Exit codes (the policy of :mod:`mati_monitor.replay`): 0 OK (no violation, no broken
 assumption, every live record confirmed); 1 NOT OK (a violation of the MATI, including a
 silence to the end of the bag; an RR order or persistence error, a delay above the limit, an
 interval below h_min, a future or stale stamp; or a violation the node recorded live that
@@ -86,7 +86,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              '(silence, default), or is not checked (ignore)')
     parser.add_argument('--no-cache', action='store_true',
                         help='neither read nor write the certificate cache')
-    # A table, kept as written (the policy of mati_monitor.replay._report).
+    # A table, kept as written (the policy of mati_monitor.replay).
     parser.formatter_class = argparse.RawDescriptionHelpFormatter
     parser.epilog = EXIT_CODES
 

@@ -8,7 +8,7 @@ of ros2cli; the first paragraph of the module's docstring is the verb's descript
 ======  ===============================================================
 code    meaning
 ======  ===============================================================
-0       success (``replay``: OK, see :mod:`mati_monitor.replay._report`)
+0       success (``replay``: OK, see :mod:`mati_monitor.replay`)
 1       ``replay``: NOT OK (a violation, a broken assumption, an unconfirmed live record)
 2       bad input: missing/malformed file or option, infeasible certificate
 130     interrupted (SIGINT)

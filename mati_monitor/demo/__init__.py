@@ -3,7 +3,7 @@
 - :mod:`~mati_monitor.demo._schedule`: the network's seeded schedule, the protocol, the plant
   (pure, no ROS),
 - :mod:`~mati_monitor.demo.nodes`: the plant, network and controller ROS nodes
-  (``python -m mati_monitor.demo.nodes ROLE``),
+  (console scripts ``mati_demo_plant``, ``mati_demo_network``, ``mati_demo_controller``),
 - :mod:`~mati_monitor.demo._supervise`: starting and watching the processes,
 - :mod:`~mati_monitor.demo._analysis`: ground truth against the monitor's verdicts, the summary.
 

@@ -306,18 +306,25 @@ def _commands(config: Path, model_path: Path, topics: list[str], plan, args,
     monitor = [str(script)] if script.exists() else [python, '-m', 'mati_monitor.ros.node']
     monitor += ['--ros-args', '-p', f'config:={config}', '-p', f'log_dir:={out / "evidence"}',
                 '-p', 'record:=events', '-p', f'status_period:={STATUS_PERIOD_S}']
-    nodes = [python, '-m', 'mati_monitor.demo.nodes']
     return {
         'monitor': monitor,
-        'plant': [*nodes, 'plant', '--model', str(model_path), '--seed', str(args.seed),
+        'plant': [*_node('plant'), '--model', str(model_path), '--seed', str(args.seed),
                   '--log', str(out / 'plant.csv'), '--stats', str(out / 'plant_stats.json')],
-        'controller': [*nodes, 'controller', '--model', str(model_path), '--topics', *topics],
-        'network': [*nodes, 'network', '--model', str(model_path), '--protocol',
+        'controller': [*_node('controller'), '--model', str(model_path), '--topics', *topics],
+        'network': [*_node('network'), '--model', str(model_path), '--protocol',
                     args.protocol, '--topics', *topics, '--mati-ns', str(plan.mati_ns),
                     '--seed', str(args.seed), '--duration', repr(args.duration), '--warmup',
                     repr(WARMUP_S), '--quiet', repr(QUIET_S),
                     '--schedule', str(out / 'schedule.csv')],
     }
+
+
+def _node(role: str) -> list[str]:
+    # The role's console script beside the interpreter (mati_demo_plant, ...), as ros2 run
+    # would start it; python -m where the package is not installed with its scripts.
+    script = Path(sys.executable).with_name(f'mati_demo_{role}')
+    return [str(script)] if script.exists() else \
+        [sys.executable, '-m', 'mati_monitor.demo.nodes', role]
 
 
 def _topics(loop_cfg, model) -> list[str]:

@@ -1,6 +1,7 @@
 """The ROS 2 nodes of ``mati demo``: plant, network and controller, one process each.
 
-``python -m mati_monitor.demo.nodes {plant,network,controller} ...`` runs one of them;
+The console scripts ``mati_demo_plant``, ``mati_demo_network`` and ``mati_demo_controller``
+(or ``python -m mati_monitor.demo.nodes {plant,network,controller} ...``) run one of them;
 ``mati demo`` starts all three beside the real ``mati_monitor`` node. The loop is the paper's
 Example 2 (or any model file with a static output feedback ``u = D_C y_hat`` whose outputs
 cross the network):
@@ -400,7 +401,7 @@ def run_network(args: argparse.Namespace) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     """Parser of ``python -m mati_monitor.demo.nodes``."""
-    parser = argparse.ArgumentParser(prog='python -m mati_monitor.demo.nodes',
+    parser = argparse.ArgumentParser(prog='mati_monitor.demo.nodes',
                                      description=__doc__.split('\n\n')[0])
     sub = parser.add_subparsers(dest='role', required=True)
     plant = sub.add_parser('plant', help='integrate the plant, publish sensor samples')
@@ -446,13 +447,32 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Run one demo node until SIGINT/SIGTERM."""
+    """Run one demo node until SIGINT/SIGTERM (``ROLE`` first: plant, network, controller)."""
     args = build_parser().parse_args(argv)
     try:
         return args.run(args)
     except MatiError as exc:
         print(f'{args.role}: error: {exc}', file=sys.stderr, flush=True)
         return EXIT_USAGE
+
+
+def _role_main(role: str) -> int:
+    return main([role, *sys.argv[1:]])
+
+
+def plant_main() -> int:
+    """Console script ``mati_demo_plant``: the plant node (as ros2/demos registers talker)."""
+    return _role_main('plant')
+
+
+def network_main() -> int:
+    """Console script ``mati_demo_network``: the network node."""
+    return _role_main('network')
+
+
+def controller_main() -> int:
+    """Console script ``mati_demo_controller``: the controller node."""
+    return _role_main('controller')
 
 
 if __name__ == '__main__':

@@ -82,7 +82,7 @@ def _pool_task(index: int, bag: FleetBag) -> BagOutcome:
 
 def _new_pool(jobs: int, context: FleetContext) -> ProcessPoolExecutor:
     start = multiprocessing.get_context('forkserver')
-    start.set_forkserver_preload(['mati_monitor.fleet._task', 'mati_monitor.replay._replay'])
+    start.set_forkserver_preload(['mati_monitor.fleet', 'mati_monitor.replay'])
     return ProcessPoolExecutor(max_workers=jobs, mp_context=start, initializer=_init_worker,
                                initargs=(context,))
 

@@ -2,6 +2,8 @@
 
 - ``_replay``: :func:`replay_bags` (bags in, one :class:`LoopReplay` per loop out) and
   :func:`check_coverage`;
+- ``_results``: the records of a replay (:class:`LoopReplay`, :class:`ReplayViolation`,
+  :class:`LiveComparison`);
 - ``_report``: the text and JSON reports, the :class:`Verdict` and its exit code, the
   comparison with the node's own ``mati_violation`` records.
 
@@ -9,22 +11,20 @@ The command line is ``mati replay`` (:mod:`mati_monitor.cli`); ``mati fleet`` re
 bags through the same :func:`replay_bags`.
 """
 
-from mati_monitor.replay._replay import (
-    END_OF_BAG,
-    LoopReplay,
-    ReplayViolation,
-    check_coverage,
-    json_safe,
-    replay_bags,
-)
+from mati_monitor.replay._replay import check_coverage, json_safe, replay_bags
 from mati_monitor.replay._report import (
     TABLE_VIOLATIONS,
-    LiveComparison,
     Verdict,
-    compare_live,
     format_report,
     report_json,
     verdict,
+)
+from mati_monitor.replay._results import (
+    END_OF_BAG,
+    LiveComparison,
+    LoopReplay,
+    ReplayViolation,
+    compare_live,
 )
 
 __all__ = ['ReplayViolation', 'LoopReplay', 'LiveComparison', 'Verdict', 'replay_bags',

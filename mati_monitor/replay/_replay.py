@@ -31,16 +31,15 @@ transmission before the gap (the same in both) and explains each one it does not
 (:meth:`LoopReplay.live_comparison`); the verdict (:func:`verdict`) is not OK while a live
 record is unexplained by the bag.
 
-The report, the verdict and the exit-code policy are in :mod:`mati_monitor.replay._report`
-(re-exported here); the command line (``mati replay``) is :mod:`mati_monitor.cli._replay`; its
-plot is :func:`mati_monitor.plots.plot_replay`.
+The results are the records of ``_results``; the report, the verdict and the exit-code
+policy are in ``_report``; the command line is ``mati replay``; its plot is
+:func:`mati_monitor.plots.plot_replay`.
 """
 
 import math
 import os
 import struct
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -50,231 +49,15 @@ from mati_monitor.errors import BagError, ConfigError, MatiError
 from mati_monitor.loops import STAMP_SOURCES, LoopConfig
 from mati_monitor.monitor import (
     DelayExceeded,
-    LoopStatus,
     OrderError,
     PersistenceError,
     ShortInterval,
     Violation,
 )
 from mati_monitor.plan import LoopPlan, monitor_for, plan_loop
-from mati_monitor.replay._report import (
-    TABLE_VIOLATIONS,
-    LiveComparison,
-    Verdict,
-    compare_live,
-    format_report,
-    report_json,
-    verdict,
-)
-from mati_monitor.units import (
-    NS_PER_S,
-    seconds,
-)
+from mati_monitor.replay._results import END_OF_BAG, LoopReplay, ReplayViolation, compare_live
 
-__all__ = ['ReplayViolation', 'LoopReplay', 'LiveComparison', 'Verdict', 'replay_bags',
-           'check_coverage', 'verdict', 'format_report', 'report_json', 'json_safe',
-           'TABLE_VIOLATIONS', 'END_OF_BAG']
-
-#: ``end_of_bag``: a loop silent for more than its MATI at the end of the bag is a
-#: violation (``silence``, as the node's watchdog), or is not checked (``ignore``).
-END_OF_BAG = ('silence', 'ignore')
-
-
-@dataclass(frozen=True)
-class ReplayViolation:
-    """One interval longer than the MATI.
-
-    Attributes
-    ----------
-    stamp_ns : int
-        The stamp of the transmission that ended the interval.
-    prev_stamp_ns : int
-        The transmission before it.
-    interval_ns : int
-        ``stamp_ns - prev_stamp_ns`` (> the MATI).
-    topic, prev_topic : str
-        The channels of the two transmissions (``topic`` is ``''`` for a silence).
-    kind : {'interval', 'silence'}
-        ``'silence'``: the loop was silent from ``prev_stamp_ns`` to the end of the bag for
-        ``interval_ns`` (> the MATI); ``stamp_ns`` is then its deadline ``prev_stamp_ns +
-        MATI``, as the node reports it.
-    """
-
-    stamp_ns: int
-    prev_stamp_ns: int
-    interval_ns: int
-    topic: str
-    prev_topic: str
-    kind: str = 'interval'
-
-    @property
-    def stamp_s(self) -> float:
-        """``stamp_ns`` in seconds."""
-        return self.stamp_ns / NS_PER_S
-
-    @property
-    def interval_s(self) -> float:
-        """``interval_ns`` in seconds."""
-        return self.interval_ns / NS_PER_S
-
-    def as_dict(self) -> dict[str, object]:
-        """JSON-ready facts (``stamp_s``, ``interval_s``, ``topic`` and the exact ns)."""
-        return {'stamp_s': self.stamp_s, 'interval_s': self.interval_s,
-                'topic': self.topic or None, 'kind': self.kind,
-                'stamp_ns': self.stamp_ns, 'interval_ns': self.interval_ns,
-                'prev_stamp_ns': self.prev_stamp_ns, 'prev_topic': self.prev_topic}
-
-
-@dataclass(frozen=True)
-class LoopReplay:
-    """The verdict of one loop over the replayed bags.
-
-    Attributes
-    ----------
-    plan : LoopPlan
-        The loop's config and its MATI with provenance (as the node uses it).
-    stamp : {'header', 'receive'}
-        Where the transmission times came from.
-    messages : int
-        Messages of the loop's topics fed to the monitor.
-    malformed : int
-        Messages skipped because no header stamp could be read (the node skips them too).
-    status : LoopStatus
-        The monitor's final status, at the newest stamp.
-    violations : tuple of ReplayViolation
-        Every interval above the MATI, in order.
-    recorded_violations : int
-        ``mati_violation`` records of this loop in the bags (the node's evidence files and
-        ``record: all`` files carry one per violation it reported, silences included).
-    live : LiveComparison
-        Those records against this replay's violations.
-    end_of_bag : {'silence', 'ignore'}
-        How the end of the bag was treated.
-    end_ns : int or None
-        The end of the bag (largest log time of any message), None without messages.
-    timeline_ns : numpy.ndarray
-        Stamps of the merged transmissions, in order (for the plot; not compared).
-    timeline_exact : bool
-        False for loops with a reorder window, whose timeline is the sorted stamps.
-    timeline_nodes : numpy.ndarray
-        The network node of each timeline stamp (the node of its first message), for the
-        plot.
-    assumption_events : tuple of (str, int)
-        ``(cause, stamp_ns)`` of each RR order (``'order'``), persistence, delay and h_min
-        (``'short'``) error, in order (for the plot).
-    """
-
-    plan: LoopPlan
-    stamp: str
-    messages: int
-    malformed: int
-    status: LoopStatus
-    violations: tuple[ReplayViolation, ...]
-    recorded_violations: int = 0
-    timeline_ns: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64),
-                                    compare=False, repr=False)
-    timeline_exact: bool = True
-    live: LiveComparison = field(default_factory=LiveComparison)
-    end_of_bag: str = 'silence'
-    end_ns: int | None = None
-    timeline_nodes: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.intp),
-                                       compare=False, repr=False)
-    assumption_events: tuple[tuple[str, int], ...] = field(default=(), compare=False,
-                                                           repr=False)
-
-    @property
-    def name(self) -> str:
-        """Loop name."""
-        return self.plan.config.name
-
-    @property
-    def mati_ns(self) -> int:
-        """The MATI checked against, in ns."""
-        return self.plan.mati_ns
-
-    @property
-    def delays_measured(self) -> bool:
-        """Whether delays exist: header stamps (with ``stamp: receive`` the delay is 0)."""
-        return self.stamp == 'header'
-
-    @property
-    def mati_observed_s(self) -> float | None:
-        """The certified MATI for the persistence observed in the bag (None: unknown)."""
-        return seconds(self.status.mati_observed_ns)
-
-    @property
-    def assumption_errors(self) -> dict[str, int]:
-        """Counts of events that break an assumption of the certificate (not near misses).
-
-        RR order and persistence errors (the protocol), delays above ``max_delay_s`` or the
-        certificate's MAD, intervals below its h_min, and stamps rejected as future or stale
-        (the clock assumption of ``stamp: header``).
-        """
-        status = self.status
-        return {'order_errors': status.order_errors,
-                'persistence_errors': status.persistence_errors,
-                'delay_warnings': status.delay_warnings,
-                'short_intervals': status.short_intervals,
-                'future_stamps': status.future_stamps, 'stale_stamps': status.stale_stamps}
-
-    def as_dict(self) -> dict[str, object]:
-        """JSON-ready summary: the keys of ``--json`` for one loop."""
-        status = self.status
-        delays = self.delays_measured
-        return {
-            'name': self.name,
-            'mati_s': self.plan.mati_s,
-            'transmissions': status.transmissions,
-            'max_interval_s': seconds(status.max_interval_ns),
-            'p99_interval_s': seconds(status.p99_interval_ns),
-            'warnings': status.warnings,
-            'violations': [violation.as_dict() for violation in self.violations],
-            'mati_ns': self.plan.mati_ns,
-            'warn_s': seconds(status.warn_ns),
-            'method': self.plan.method,
-            'verified': self.plan.verified,
-            # What the discrete certificate (issue 11) adds to the check: shorter intervals
-            # and longer delays latch WARN (null where the certificate has none).
-            'h_min_s': self.plan.h_min_s,
-            'mad_s': self.plan.mad_s,
-            'delta': self.plan.delta,
-            'stamp': self.stamp,
-            'messages': self.messages,
-            'malformed': self.malformed,
-            'mean_interval_s': seconds(status.mean_interval_ns),
-            'p50_interval_s': seconds(status.p50_interval_ns),
-            'last_interval_s': seconds(status.last_interval_ns),
-            'worst_ratio': status.worst_ratio,
-            'violation_count': len(self.violations),
-            'duplicates': status.duplicates,
-            'late': status.late,
-            'zero_stamps': status.zero_stamps,
-            'resets': status.resets,
-            'order_errors': status.order_errors,
-            'recorded_violations': self.recorded_violations,
-            'max_delay_s': seconds(status.max_delay_ns) if delays else None,
-            'p99_delay_s': seconds(status.p99_delay_ns) if delays else None,
-            'observed_N': status.observed_n,
-            'mati_observed_s': self.mati_observed_s,
-            'protocol_checked': self.plan.protocol_checked,
-            'persistent_N': self.plan.persistent_n,
-            'warn_intervals': status.warn_intervals,
-            'persistence_errors': status.persistence_errors,
-            'delay_warnings': status.delay_warnings,
-            'short_intervals': status.short_intervals,
-            'future_stamps': status.future_stamps,
-            'stale_stamps': status.stale_stamps,
-            'end_of_bag': self.end_of_bag,
-            'end_of_bag_s': seconds(self.end_ns),
-            'live': self.live.as_dict(),
-            'channels': [{'topic': chan.name, 'node': chan.node, 'messages': chan.messages,
-                          'max_interval_s': seconds(chan.max_interval_ns),
-                          'max_delay_s': seconds(chan.max_delay_ns) if delays else None,
-                          'future_stamps': chan.future_stamps,
-                          'stale_stamps': chan.stale_stamps}
-                         for chan in status.channels],
-        }
-
+__all__ = ['replay_bags', 'check_coverage', 'json_safe']
 
 # --------------------------------------------------------------------------------------------
 # Reading and checking

@@ -23,6 +23,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 from mati_monitor.errors import EXIT_OK, EXIT_VIOLATIONS
+from mati_monitor.replay._results import LoopReplay
 from mati_monitor.units import (
     format_down,
     format_interval_exact,
@@ -30,98 +31,10 @@ from mati_monitor.units import (
     format_stamp_exact,
 )
 
-__all__ = ['LiveComparison', 'compare_live', 'Verdict', 'verdict', 'format_report',
-           'report_json', 'TABLE_VIOLATIONS']
+__all__ = ['Verdict', 'verdict', 'format_report', 'report_json', 'TABLE_VIOLATIONS']
 
 #: Violations listed per loop in the table (all of them are in ``--json``).
 TABLE_VIOLATIONS = 20
-
-
-@dataclass(frozen=True)
-class LiveComparison:
-    """The node's ``mati_violation`` records of a loop against the replay's violations.
-
-    Attributes
-    ----------
-    recorded : int
-        Records of the loop in the bags.
-    confirmed : int
-        Records matched by a replay violation (same stamp before the gap).
-    before_bag : int
-        Records whose gap starts before the loop's first message in the bags (an evidence
-        file's pre-trigger window did not reach back to it): not checkable here.
-    end_ignored : int
-        Final silences the node reported that ``--end-of-bag ignore`` left unchecked.
-    unexplained : int
-        Other records not found by replay (the node saw another sequence: messages it
-        missed or got late, a stamp it rejected, or the bags lack messages it received).
-    replay_only : int
-        Replay violations without a record (the node reported more than
-        ``max_violations_per_file``, or the bags hold messages the node did not see).
-    """
-
-    recorded: int = 0
-    confirmed: int = 0
-    before_bag: int = 0
-    end_ignored: int = 0
-    unexplained: int = 0
-    replay_only: int = 0
-
-    @property
-    def agrees(self) -> bool:
-        """Every record confirmed and every replay violation recorded."""
-        return self.confirmed == self.recorded and not self.replay_only
-
-    def explain(self) -> str:
-        """One phrase: what the records say and why replay differs (empty when they agree)."""
-        if not self.recorded or self.agrees:
-            return ''
-        parts = [f'{self.confirmed} found by replay']
-        for count, why in ((self.before_bag, 'start(s) before the first message in the bags'),
-                           (self.end_ignored, 'final silence(s) not checked with '
-                                              '--end-of-bag ignore'),
-                           (self.unexplained, 'not in the recorded messages (the node saw '
-                                              'another sequence)')):
-            if count:
-                parts.append(f'{count} {why}')
-        text = (f'the bags record {self.recorded} violation(s) reported live: '
-                + ', '.join(parts))
-        if self.replay_only:
-            text += f'; {self.replay_only} violation(s) found by replay only'
-        return text
-
-    def as_dict(self) -> dict[str, object]:
-        """JSON-ready counts with ``agrees``."""
-        return {'recorded': self.recorded, 'confirmed': self.confirmed,
-                'before_bag': self.before_bag, 'end_ignored': self.end_ignored,
-                'unexplained': self.unexplained, 'replay_only': self.replay_only,
-                'agrees': self.agrees}
-
-
-def compare_live(records: list, violations: Sequence, first_ns: int | None,
-                  last_ns: int | None, end_of_bag: str) -> LiveComparison:
-    """Match the node's records to the replay's violations by the stamp before the gap."""
-    found = {violation.prev_stamp_ns for violation in violations}
-    confirmed = before = ignored = unexplained = 0
-    matched = set()
-    for record in records:
-        try:
-            prev = int(record.get('prev_stamp_ns', ''))
-        except ValueError:
-            prev = None
-        if prev is not None and prev in found:
-            confirmed += 1
-            matched.add(prev)
-        elif prev is not None and first_ns is not None and prev < first_ns:
-            before += 1
-        elif record.get('kind') == 'silence' and end_of_bag == 'ignore' and prev == last_ns:
-            ignored += 1
-        else:
-            unexplained += 1
-    replay_only = sum(1 for violation in violations if violation.prev_stamp_ns not in matched)
-    return LiveComparison(recorded=len(records), confirmed=confirmed, before_bag=before,
-                          end_ignored=ignored, unexplained=unexplained,
-                          replay_only=replay_only if records else 0)
 
 
 def _provenance(plan) -> str:
@@ -202,7 +115,7 @@ class Verdict:
                 'line': self.line()}
 
 
-def verdict(results: Sequence) -> Verdict:
+def verdict(results: Sequence[LoopReplay]) -> Verdict:
     """The verdict of a replay (see :class:`Verdict` for the exit-code policy)."""
     totals = dict.fromkeys((key for key, _ in _ASSUMPTION_LABELS), 0)
     for result in results:
@@ -220,7 +133,7 @@ def verdict(results: Sequence) -> Verdict:
                    exit_code=EXIT_VIOLATIONS if bad else EXIT_OK)
 
 
-def _delay_line(result) -> str:
+def _delay_line(result: LoopReplay) -> str:
     status = result.status
     if not result.delays_measured:
         return '  delay n/a (stamp: receive: the receive time is the stamp)'
@@ -230,7 +143,7 @@ def _delay_line(result) -> str:
             f'p99 {format_seconds(status.p99_delay_ns, 6)} s{limit_text}')
 
 
-def _protocol_line(result) -> str:
+def _protocol_line(result: LoopReplay) -> str:
     status, plan = result.status, result.plan
     observed = 'n/a' if status.observed_n is None else str(status.observed_n)
     text = f'  schedule: observed_N {observed}'
@@ -245,7 +158,7 @@ def _protocol_line(result) -> str:
     return text
 
 
-def format_report(results: Sequence, bag_paths: Sequence[str | os.PathLike],
+def format_report(results: Sequence[LoopReplay], bag_paths: Sequence[str | os.PathLike],
                   limit: int = TABLE_VIOLATIONS) -> str:
     """Return the text report: a block per loop and a verdict line.
 
@@ -318,7 +231,7 @@ def format_report(results: Sequence, bag_paths: Sequence[str | os.PathLike],
     return '\n'.join(lines)
 
 
-def report_json(results: Sequence, bag_paths: Sequence[str | os.PathLike],
+def report_json(results: Sequence[LoopReplay], bag_paths: Sequence[str | os.PathLike],
                 skipped: Sequence[str] = (), plot: str | os.PathLike | None = None,
                 ) -> dict[str, object]:
     """Return the ``--json`` document: ``{"loops": [...], "verdict": {...}, ...}``.

@@ -95,7 +95,7 @@ class ParamSpec:
     Attributes
     ----------
     name : str
-        The ROS parameter name (a contract: README, ``config/params.yaml``).
+        The ROS parameter name (a contract: docs/node.md, ``config/params.yaml``).
     default : object
         Declared default; its type is the parameter's type unless ``dynamic_typing``.
     description : str
