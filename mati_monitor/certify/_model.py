@@ -246,8 +246,8 @@ def ncs_from_plant_controller(plant: dict, controller: dict, networked: str,
     n_p = Ap.shape[0]
     Bp = _matrix(plant['B'], f'{where}: plant.B')
     if Bp.shape[0] != n_p and Bp.shape == (1, n_p):
-        # Documented leniency (docs/certify.md): a flat list is a column when that is the only shape
-        # that fits (B of one input), so B: [0, 1, 0, 0] is the 4 x 1 column.
+        # Documented leniency (docs/certify.md): a flat list is a column when that is the only
+        # shape that fits (B of one input), so B: [0, 1, 0, 0] is the 4 x 1 column.
         Bp = Bp.T.copy()
     _check_shape(Bp, (n_p, Bp.shape[1]), f'{where}: plant.B')
     n_u = Bp.shape[1]

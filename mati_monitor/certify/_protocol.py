@@ -138,7 +138,7 @@ class Protocol:
 
 
 def persistent(n: int, nodes: int) -> Protocol:
-    r"""The protocol ``{persistent: N}`` for ``nodes`` nodes (docs/theory.md, "Persistent N: the derivation").
+    r"""The protocol ``{persistent: N}`` for ``nodes`` nodes (docs/theory.md, persistent N).
 
     With :math:`c_i` the loop transmissions since node i last sent and
     :math:`W^2 = \sum_i (N - c_i)|e_i|^2`: :math:`\lambda = \sqrt{(N-1)/N}`,
