@@ -32,14 +32,8 @@ TOPIC = '<topic>'
 
 
 def _parameters():
-    # The node's parameter table; its module may be renamed to an internal one (issue 17).
-    for name in ('mati_monitor.ros.params', 'mati_monitor.ros._params'):
-        try:
-            return importlib.import_module(name).PARAMETERS
-        except ModuleNotFoundError as exc:
-            if exc.name != name:
-                raise
-    raise AssertionError('the node parameter table (PARAMETERS) was not found')
+    # The node's declarative parameter table (an internal module of ros/).
+    return importlib.import_module('mati_monitor.ros._params').PARAMETERS
 
 
 def _block(text: str, name: str) -> str:
