@@ -422,3 +422,20 @@ def test_monitor_for_a_plan_passes_every_check(tmp_path):
         300_000_000
     with pytest.raises(ConfigError, match='no MATI configured'):
         LoopPlan.fixed(replace(plan.config, mati_ns=None))
+
+
+def test_a_configured_mati_is_the_decimal_written(tmp_path):
+    # mati: 0.3 is 300 000 000 ns exactly (floor(0.3 * 1e9) in floats is 299 999 999): an
+    # interval of exactly 0.3 s is within it, one ns more is a violation.
+    (loop,) = load_loops(_write(tmp_path, 'loops:\n  - name: lp\n    mati: 0.3\n'
+                                          '    reorder_window: 0\n'
+                                          '    channels:\n      - {topic: /a, node: 0}\n'))
+    assert loop.mati_ns == 300_000_000 and decimal_ns(0.3) == 300_000_000
+    assert decimal_ns(1e-9) == 1 and decimal_ns(2) == 2 * NS_PER_S
+    plan = LoopPlan.fixed(loop)
+    assert plan.mati_ns == 300_000_000 and plan.mati_s == 0.3
+    mon = monitor_for(plan)
+    stamps = [NS_PER_S, NS_PER_S + 300_000_000, NS_PER_S + 600_000_001]
+    events = [event for stamp in stamps for event in mon.observe(stamp, 0, stamp)]
+    violations = [e for e in events if type(e).__name__ == 'Violation']
+    assert [v.interval_ns for v in violations] == [300_000_001]
