@@ -342,10 +342,11 @@ class LoopMonitor:
 
     def _level_events(self, events: list | None) -> tuple[Event, ...]:
         """Append a LevelChange if the level at the monitor's clock moved; return the tuple."""
-        level = self.level_at(self.seq.clock)
-        if level is not self.seq.level:
-            change = LevelChange(self.name, self.seq.level, level, self.seq.clock)
-            self.seq.level = level
+        seq = self.seq
+        level = self.level_at(seq.clock)
+        if level is not seq.level:
+            change = LevelChange(self.name, seq.level, level, seq.clock)
+            seq.level = level
             if events is None:
                 return (change,)
             events.append(change)
@@ -353,9 +354,10 @@ class LoopMonitor:
 
     def level_at(self, now_ns: int) -> Level:
         """The level at ``now_ns`` (stamp clock) from the sequence and the latches."""
-        base = self.seq.newest_base
+        seq = self.seq
+        base = seq.newest_base
         if base is None:
-            if self.seq.transmissions == 0:
+            if seq.transmissions == 0:
                 return Level.STALE
             gap = NEVER  # after a time reset, before the next stamp: only the latches count
         else:
@@ -366,38 +368,42 @@ class LoopMonitor:
 
     def _join(self, channel_index: int) -> None:
         """A message with the open transmission's stamp: its node joins the transmission."""
-        self.seq.tx_mask |= 1 << self.chans[channel_index].slot
-        self.seq.tx_chans.append(channel_index)
+        seq = self.seq
+        seq.tx_mask |= 1 << self.chans[channel_index].slot
+        seq.tx_chans.append(channel_index)
 
     def _release(self, stamp_ns: int, channel_index: int, events: list | None) -> list | None:
         """Use one transmission of the merged sequence (stamps arrive here increasing)."""
         events = self._close(events)
-        last = self.seq.last
-        self.seq.transmissions += 1
-        self.seq.last = stamp_ns
-        prev_index = self.seq.last_ch
-        self.seq.last_ch = channel_index
+        seq = self.seq
+        last = seq.last
+        seq.transmissions += 1
+        seq.last = stamp_ns
+        prev_index = seq.last_ch
+        seq.last_ch = channel_index
         chan = self.chans[channel_index]
-        self.seq.tx_mask = 1 << chan.slot
-        self.seq.tx_chans = [channel_index]
+        seq.tx_mask = 1 << chan.slot
+        seq.tx_chans = [channel_index]
         if self.persistence.since is None:
             self.persistence.since = [0] * len(self.nodes)
         if last is None:
             return events
         interval = stamp_ns - last
-        self.intervals.last = interval
-        self.intervals.sketch.add(interval)
-        pending = self.intervals.gap_pending
+        intervals = self.intervals
+        intervals.last = interval
+        intervals.sketch.add(interval)
+        pending = intervals.gap_pending
         closes_gap = bool(pending) and pending[0] == last
         if closes_gap:
             pending.popleft()
-        event = self.intervals.classify(stamp_ns, last, interval, chan.name,
-                                     self.chans[prev_index].name, closes_gap)
-        if event is not None:
-            events = append_event(events, event)
-        if self.intervals.h_min is not None and interval < self.intervals.h_min:
-            events = append_event(events, self.intervals.short_event(stamp_ns, last, interval,
-                                                            chan.name))
+        if closes_gap or interval >= intervals.warn:  # else classify() returns None
+            event = intervals.classify(stamp_ns, last, interval, chan.name,
+                                       self.chans[prev_index].name, closes_gap)
+            if event is not None:
+                events = append_event(events, event)
+        if intervals.h_min is not None and interval < intervals.h_min:
+            events = append_event(events, intervals.short_event(stamp_ns, last, interval,
+                                                                chan.name))
         return events
 
     # ------------------------------------------------------------------ reorder buffer
