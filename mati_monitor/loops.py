@@ -23,7 +23,7 @@ and the field, e.g. ``loops.yaml: loop 'example2': channels[1].topic: ...``.
 import math
 import re
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any, Literal
 
@@ -71,12 +71,16 @@ class ChannelConfig:
         Index of the network node that transmits on this topic (>= 0).
     stamp : {'header', 'receive'}
         Use the header stamp, or the receive time, as the transmission time.
+    stamp_given : bool
+        Whether the config says ``stamp`` itself (not the default): replay then reads a header
+        stamp of a type whose definition neither the bag nor an installed package has.
     """
 
     topic: str
     msg_type: str | None
     node: int
     stamp: Literal['header', 'receive'] = 'header'
+    stamp_given: bool = field(default=False, compare=False)
 
 
 @dataclass(frozen=True)
@@ -178,7 +182,8 @@ def _channel(data: Any, where: str) -> ChannelConfig:
     stamp = data.get('stamp', 'header')
     if stamp not in STAMP_SOURCES:
         raise ConfigError(f'{where}.stamp must be header or receive, found {stamp!r}')
-    return ChannelConfig(topic=topic, msg_type=msg_type, node=node, stamp=stamp)
+    return ChannelConfig(topic=topic, msg_type=msg_type, node=node, stamp=stamp,
+                         stamp_given='stamp' in data)
 
 
 def _loop(data: Any, index: int, source: str, base: Path | None) -> LoopConfig:

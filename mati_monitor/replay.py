@@ -383,6 +383,11 @@ def replay_bags(
                                              if src == source for chan in loop.channels))
                   for source in set(sources)}
         total = sum(_count(bag, topics) for bag in bags for topics in wanted.values())
+        # Topics whose header stamp the user asked for (--stamp header, or stamp: header in
+        # the config): read even where the bag cannot tell whether the type has a header.
+        assumed = frozenset(chan.topic for loop in loops for chan in loop.channels
+                            if stamp == 'header' or (stamp is None and chan.stamp_given
+                                                     and chan.stamp == 'header'))
         reads: dict[str, list] = {source: [] for source in wanted}
         done = 0
         for bag, path in zip(bags, paths, strict=True):
@@ -397,7 +402,8 @@ def replay_bags(
                         progress(offset + count, total, f'replay: reading {path.name}')
 
                 arrivals = _guarded(path, lambda b=bag, t=present, s=source, r=report:
-                                    b.arrivals(t, s, on_malformed='drop', progress=r))
+                                    b.arrivals(t, s, on_malformed='drop', progress=r,
+                                               assume_header=assumed))
                 done += len(arrivals) + sum(arrivals.malformed)
                 _check_counts(bag, path, arrivals)
                 reads[source].append(arrivals)

@@ -97,7 +97,8 @@ def _bag_files(path: Path) -> list[Path]:
             raise UnreadableBagError(f'{metadata}: relative_file_paths must be a list of file '
                                      'names')
         if storage != 'mcap':
-            raise UnsupportedBagError(f'{path}: storage {storage!r} is not supported, only mcap')
+            raise UnsupportedBagError(f'{path}: storage {storage!r} is not supported (mcap and '
+                                      'sqlite3 are)')
         files = []
         for name in names:
             candidate = path / name
@@ -338,6 +339,7 @@ class Bag:
     def arrivals(
         self, topics: Iterable[str] | None = None, stamp: str = 'header', *,
         on_malformed: str = 'raise', progress: Callable[[int], None] | None = None,
+        assume_header: Iterable[str] = (),
     ) -> 'Arrivals':
         """Return the messages of the chosen topics merged in receive order, without payload.
 
@@ -357,6 +359,9 @@ class Bag:
         progress : callable, optional
             Called with the number of messages of the chosen topics read so far, after each
             chunk.
+        assume_header : iterable of str
+            Topics whose channel says ``stamp: header`` itself: their stamps are read even
+            when the bag has no schema of the type and it is not installed.
 
         Raises
         ------
@@ -364,7 +369,8 @@ class Bag:
             As :meth:`stamps`.
         """
         selected = self._selection(topics)
-        index, log_time, values, bad = self._gather(selected, stamp, on_malformed, progress)
+        index, log_time, values, bad = self._gather(selected, stamp, on_malformed, progress,
+                                                    frozenset(assume_header))
         if log_time.size > 1 and np.any(log_time[1:] < log_time[:-1]):
             order = np.argsort(log_time, kind='stable')
             index, log_time, values = index[order], log_time[order], values[order]
@@ -374,7 +380,7 @@ class Bag:
 
     def _gather(
         self, selected: list[str], stamp: str, on_malformed: str,
-        progress: Callable[[int], None] | None = None,
+        progress: Callable[[int], None] | None = None, assumed: frozenset[str] = frozenset(),
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[int]]:
         """Topic index, log time and stamp of every message of ``selected``, in file order.
 
@@ -386,7 +392,7 @@ class Bag:
             raise ConfigError(f'on_malformed {on_malformed!r} is not raise or drop')
         if stamp == 'header':
             for name in selected:
-                self._check_header(name)
+                self._check_header(name, name in assumed)
         lookup = {name: index for index, name in enumerate(selected)}
         pieces: list[tuple[np.ndarray, ...]] = []
         done = 0
@@ -425,7 +431,7 @@ class Bag:
             index, log_time, values = index[valid], log_time[valid], values[valid]
         return index, log_time, values, bad
 
-    def _check_header(self, topic: str) -> None:
+    def _check_header(self, topic: str, assumed: bool = False) -> None:
         info = self._topics[topic]
         if info.message_encoding != MESSAGE_ENCODING:
             raise UnsupportedBagError(f'{self.path}: topic {topic} is encoded as '
@@ -437,6 +443,8 @@ class Bag:
         try:
             ok = has_header(info.msg_type, info.definition or None)
         except ConfigError:
+            if assumed:
+                return  # the channel says stamp: header itself
             raise UnsupportedBagError(
                 f'{self.path}: topic {topic} ({info.msg_type}) has no schema and its type is not '
                 'installed') from None
@@ -451,7 +459,9 @@ def open_bag(path: str | os.PathLike, *, validate_crc: bool = True) -> Bag:
 
     A directory without ``metadata.yaml`` is read as its ``.mcap`` files in natural order.
     With ``validate_crc`` chunks that carry a CRC are checked when read (about 20 % of the
-    read time; rosbag2 writes chunks without CRC by default).
+    read time; rosbag2 writes chunks without CRC by default). A rosbag2 sqlite3 bag (``.db3``
+    file or directory) and a ROS 1 ``.bag`` file open as a
+    :class:`~mati_monitor.bag.rosbags_reader.RosbagsBag`, which has the same interface.
 
     Raises
     ------
@@ -459,4 +469,9 @@ def open_bag(path: str | os.PathLike, *, validate_crc: bool = True) -> Bag:
         If the path is missing, not MCAP, truncated (use
         :func:`~mati_monitor.bag.salvage.recover`) or corrupt.
     """
+    from mati_monitor.bag.rosbags_reader import MCAP, RosbagsBag, bag_format
+
+    kind = bag_format(path)
+    if kind != MCAP:
+        return RosbagsBag(path, kind)
     return Bag(path, validate_crc=validate_crc)
