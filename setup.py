@@ -27,13 +27,17 @@ setup(
         'matplotlib>=3.8',
         'mcap>=1.2',
         'mcap-ros2-support>=0.5',
+        # mati replay / fleet of rosbag2 sqlite3 (.db3) and ROS 1 (.bag) bags
+        'rosbags>=0.10',
         'ros-jazzy-rclpy[fastrtps]',
         'ros-jazzy-common-interfaces',
     ],
     extras_require={
-        'test': ['pytest>=8', 'hypothesis>=6', 'rosbags>=0.10', 'ruff>=0.5'],
+        'test': ['pytest>=8', 'hypothesis>=6', 'rosbags>=0.10', 'ruff>=0.5', 'websockets>=12'],
         # mati fleet --engine ray: a local Ray instance, a cluster, Ray Client (ray://)
         'fleet': ['ray[client]>=2.9'],
+        # the node's Foxglove WebSocket server (parameter foxglove_port), no bridge needed
+        'foxglove': ['foxglove-sdk>=0.30,<0.31'],
     },
     zip_safe=True,
     maintainer='mati_monitor developers',

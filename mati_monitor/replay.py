@@ -9,8 +9,10 @@ core, :class:`~mati_monitor.monitor.core.LoopMonitor`, through its vectorised
 :meth:`~mati_monitor.monitor.core.LoopMonitor.observe_many`. No rclpy is needed.
 
 A BAG is a ``.mcap`` file or a rosbag2 directory (``metadata.yaml`` plus ``.mcap`` files, or
-just ``.mcap`` files such as the node's ``record: all`` split files); several BAGs are read
-one after the other as one stream. The node's own evidence files are bags like any other.
+just ``.mcap`` files such as the node's ``record: all`` split files), a rosbag2 sqlite3 bag
+(``.db3`` file or directory) or a ROS 1 ``.bag`` file (read with ``rosbags``,
+:mod:`mati_monitor.bag.rosbags_reader`); several BAGs are read one after the other as one
+stream. The node's own evidence files are bags like any other.
 
 The end of the bag
 ------------------
@@ -323,6 +325,7 @@ def replay_bags(
     stamp: str | None = None, use_cache: bool = True, plans: Sequence[LoopPlan] | None = None,
     progress: Callable[[int, int, str], None] | None = None, end_of_bag: str = 'silence',
     on_skip: Callable[[str], None] | None = None,
+    observe: Callable[..., None] | None = None,
 ) -> tuple[LoopReplay, ...]:
     """Replay bags through the monitor core, loop by loop.
 
@@ -349,6 +352,10 @@ def replay_bags(
         node's config, replaying an evidence file of one loop) is skipped and
         ``on_skip(note)`` called with one line; without it such a loop is an error. A loop
         with only some of its topics in the bags is always an error.
+    observe : callable, optional
+        ``observe(loop, plan, stamps, channels, receive, end_ns)`` per loop checked, with
+        the merged arrays the monitor is fed (``mati replay --annotate`` replays them again
+        on the bag's time axis, :mod:`mati_monitor.replay_annotate`).
 
     Returns
     -------
@@ -419,7 +426,7 @@ def replay_bags(
         if progress is not None:
             progress(total, total, f'replay: checking {loop.name}')
         results.append(_check_loop(loop, plan, source, reads[source],
-                                   recorded.get(loop.name, []), end_of_bag, end_ns))
+                                   recorded.get(loop.name, []), end_of_bag, end_ns, observe))
     return tuple(results)
 
 
@@ -476,7 +483,8 @@ def _recorded_violations(bags: Sequence, paths: Sequence[Path]) -> dict[str, lis
 
 
 def _check_loop(loop: LoopConfig, plan: LoopPlan, source: str, reads: list,
-                recorded: list, end_of_bag: str, end_ns: int | None) -> LoopReplay:
+                recorded: list, end_of_bag: str, end_ns: int | None,
+                observe: Callable[..., None] | None = None) -> LoopReplay:
     """Merge the loop's channels from every read (in bag order) and run the monitor."""
     channel_of = {chan.topic: index for index, chan in enumerate(loop.channels)}
     stamps, chans, recv = [], [], []
@@ -500,6 +508,8 @@ def _check_loop(loop: LoopConfig, plan: LoopPlan, source: str, reads: list,
     stamps = np.concatenate(stamps) if stamps else empty
     chans = np.concatenate(chans) if chans else empty
     recv = np.concatenate(recv) if recv else empty
+    if observe is not None:
+        observe(loop, plan, stamps, chans, recv, end_ns)
     monitor = monitor_for(plan)
     exact = monitor.settings.reorder_window_ns == 0
     used = np.zeros(stamps.size, dtype=bool) if exact else None

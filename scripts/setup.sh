@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Create .venv beside this checkout and install mati_monitor with its runtime and test
-# dependencies (numpy, cvxpy + Clarabel, PyYAML, rclpy and messages from PyPI, mcap), Ray for
-# mati fleet --engine ray, and Debian's chromium when apt-get is there and it is missing.
+# dependencies (numpy, cvxpy + Clarabel, PyYAML, rclpy and messages from PyPI, mcap, rosbags),
+# Ray for mati fleet --engine ray, foxglove-sdk for the node's Foxglove WebSocket server,
+# and Debian's chromium when apt-get is there and it is missing.
 # Re-running it is cheap: pip skips what is already there.
 set -euo pipefail
 here="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
@@ -10,7 +11,7 @@ if [ ! -x "$here/.venv/bin/python" ]; then
   "$python" -m venv "$here/.venv"
 fi
 "$here/.venv/bin/python" -m pip install --quiet --upgrade pip
-"$here/.venv/bin/python" -m pip install --quiet -e "$here[test,fleet]"
+"$here/.venv/bin/python" -m pip install --quiet -e "$here[test,fleet,foxglove]"
 # Headless Chromium renders the mati fleet --report page in the tests (Debian's package).
 if ! command -v chromium >/dev/null 2>&1 && command -v apt-get >/dev/null 2>&1; then
   sudo_="$( [ "$(id -u)" -eq 0 ] || echo sudo )"

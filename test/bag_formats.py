@@ -19,7 +19,8 @@ from mati_monitor.bag import BagWriter
 from mati_monitor.units import NS_PER_S
 
 FORMATS = ('mcap', 'sqlite3', 'ros1', 'humble')
-TYPES = {'/t/x1': 'std_msgs/msg/Header', '/t/x2': 'geometry_msgs/msg/PointStamped'}
+TYPES = {'/t/x1': 'std_msgs/msg/Header', '/t/x2': 'geometry_msgs/msg/PointStamped',
+         '/t/other': 'std_msgs/msg/Header'}
 
 # The Humble rosbag2_storage_default_plugins schema (sqlite_storage.cpp, schema 2..3).
 HUMBLE_SCHEMA = """

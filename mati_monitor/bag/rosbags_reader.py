@@ -25,14 +25,14 @@ that is not installed either, the answer cannot be known, and the channel must s
 
 import os
 import re
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from mati_monitor.bag.cdr import header_stamps_at
-from mati_monitor.bag.reader import Arrivals, TopicInfo
+from mati_monitor.bag.reader import Arrivals, RawMessage, TopicInfo
 from mati_monitor.errors import (
     BagError,
     BagNotFoundError,
@@ -350,10 +350,11 @@ class RosbagsBag:
                 end = int(top) if end is None else max(end, int(top))
         return end
 
-    def messages(self, topics: Iterable[str] | None = None):
-        """Yield ``(topic, log_time_ns, data)`` of the chosen topics in log-time order per file.
+    def messages(self, topics: Iterable[str] | None = None) -> Iterator[RawMessage]:
+        """Yield the raw messages of the chosen topics, in log-time order per file.
 
-        ``data`` is the stored serialisation: CDR (sqlite3) or ROS 1 (``encoding``).
+        ``data`` is the stored serialisation: CDR (sqlite3) or ROS 1 (:attr:`encoding`); the
+        publish time is the log time (neither format stores another).
         """
         selected = self._selection(topics)
         errors = _reader_errors()
@@ -363,7 +364,7 @@ class RosbagsBag:
                 if not wanted:
                     continue
                 for conn, log_ns, data in reader.messages(wanted):
-                    yield conn.topic, int(log_ns), data
+                    yield RawMessage(conn.topic, int(log_ns), int(log_ns), data)
         except errors as exc:
             raise MalformedRecordError(f'{self.path}: corrupt bag: {_one_line(exc)}') from None
 
@@ -411,7 +412,7 @@ class RosbagsBag:
         log_list: list[int] = []
         data_list: list[bytes] = []
         keep_data = stamp == 'header'
-        for count, (topic, log_ns, data) in enumerate(self.messages(selected), 1):
+        for count, (topic, log_ns, _, data) in enumerate(self.messages(selected), 1):
             index_list.append(lookup[topic])
             log_list.append(log_ns)
             if keep_data:

@@ -86,6 +86,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              '(silence, default), or is not checked (ignore)')
     parser.add_argument('--no-cache', action='store_true',
                         help='neither read nor write the certificate cache')
+    parser.add_argument('--annotate', type=Path, metavar='OUT.mcap',
+                        help="write the verdict on the bag's time axis: /mati_status and "
+                             '/mati_status/<loop>/interval at 10 Hz of bag time, '
+                             '/mati_status/<loop>/events per violation and warning (open it '
+                             'with the shipped Foxglove layout)')
+    parser.add_argument('--annotate-with-input', action='store_true',
+                        help="with --annotate: copy the loops' own messages into it too")
     # A table, kept as written (the policy of mati_monitor.replay_report).
     parser.formatter_class = argparse.RawDescriptionHelpFormatter
     parser.epilog = EXIT_CODES
@@ -97,6 +104,12 @@ def run(args: argparse.Namespace) -> int:
     MatiError."""
     if args.plot is not None:
         check_plot_path(args.plot)  # before the work, not after it
+    annotation = None
+    if args.annotate is not None or args.annotate_with_input:
+        from mati_monitor.replay_annotate import Annotation, check_annotate_path
+
+        check_annotate_path(args.annotate, args.annotate_with_input)
+        annotation = Annotation()
     # A bag names its topics fully; a relative name of the config is taken as the node would
     # take it in the root namespace.
     named = select_loops(load_loops(args.config), args.loops, str(args.config))
@@ -117,10 +130,18 @@ def run(args: argparse.Namespace) -> int:
         # Loops named by --loop must be in the bags; the others may be absent (skipped).
         results = replay_bags(args.bags, loops, stamp=args.stamp, plans=plans,
                               progress=progress, end_of_bag=args.end_of_bag,
-                              on_skip=None if args.loops else skipped.append)
+                              on_skip=None if args.loops else skipped.append,
+                              observe=annotation.observe if annotation else None)
     finally:
         if bar is not None:
             bar.close()
+    if annotation is not None:
+        from mati_monitor.replay_annotate import write_annotation
+
+        written = write_annotation(args.annotate, annotation.inputs,
+                                   end_of_bag=args.end_of_bag,
+                                   copy_from=args.bags if args.annotate_with_input else ())
+        print(f'mati replay: annotation written to {written}', file=sys.stderr)
     for line in skipped:
         print(f'mati replay: note: {line}', file=sys.stderr)
     for line in check_coverage(results):
