@@ -18,4 +18,6 @@ mati_monitor:
     max_log_bytes: 1000000000           # disk budget of log_dir (oldest event files go first)
     split_bytes: 268435456              # record: all starts a new file after this many bytes
     use_certificate_cache: true         # reuse a saved certificate if the model digest matches
+    foxglove_port: 0                    # Foxglove WebSocket server (0: off; pip extra foxglove)
+    foxglove_host: 127.0.0.1            # address it binds (127.0.0.1: this machine only)
     use_sim_time: false                 # true to follow /clock (bags played with --clock)

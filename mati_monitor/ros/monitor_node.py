@@ -91,6 +91,7 @@ class MatiMonitorNode(Node):
         self._argv = sys.argv if argv is None else list(argv)
         self._loops: list[LoopState] = []
         self._closed = False
+        self._foxglove = None   # the optional Foxglove WebSocket server (foxglove_port)
         try:
             self._setup()
         except BaseException as exc:
@@ -135,6 +136,7 @@ class MatiMonitorNode(Node):
                 Float64MultiArray, self._interval_topic(loop_cfg.name), STATUS_QOS)
             self._loops.append(loop)
         self._setup_recorders()
+        self._start_foxglove()
         for loop in self._loops:
             for index, chan in enumerate(loop.plan.config.channels):
                 if chan.msg_type is None:
@@ -176,6 +178,19 @@ class MatiMonitorNode(Node):
             raise ConfigError(f'parameter {name}: {topic!r} is not a valid topic name: '
                               f'{one_line(exc).removeprefix("failed to resolve name: ")}'
                               ) from None
+
+    def _start_foxglove(self) -> None:
+        host, port = self._params['foxglove_host'], self._params['foxglove_port']
+        if not port:
+            return
+        from mati_monitor.annotations import events_topic
+        from mati_monitor.ros.foxglove_server import FoxgloveLive
+
+        topics = [(self._interval_topic(loop.plan.config.name),
+                   events_topic(self._status_topic, loop.plan.config.name))
+                  for loop in self._loops]
+        self._foxglove = FoxgloveLive(host, port, self._status_topic, topics)
+        self.get_logger().info(f'Foxglove WebSocket server on ws://{host}:{self._foxglove.port}')
 
     def _interval_topic(self, loop_name: str) -> str:
         # /mati_status/<loop>/interval; a loop name that is no topic token is mapped to one.
@@ -411,6 +426,8 @@ class MatiMonitorNode(Node):
             self._publish_soon()
         name = loop.plan.config.name
         for event in events:
+            if self._foxglove is not None:
+                self._foxglove.event(self._loops.index(loop), name, event, time.time_ns())
             if isinstance(event, Violation):
                 self._log_violation(loop, event)
                 if loop.recorder is not None:
@@ -476,7 +493,7 @@ class MatiMonitorNode(Node):
         stamp = self.get_clock().now().to_msg()
         array = DiagnosticArray()
         array.header.stamp = stamp
-        for loop in self._loops:
+        for number, loop in enumerate(self._loops):
             status = loop.monitor.status(self._now_ns(loop))
             # Matched on this side: a publisher may see the monitor before the monitor sees it.
             publishers = {index: sub.get_publisher_count()
@@ -493,7 +510,10 @@ class MatiMonitorNode(Node):
                                    message=report.message, hardware_id=report.hardware_id,
                                    values=[KeyValue(key=k, value=v) for k, v in report.values])
             array.status.append(msg)
-            loop.interval_pub.publish(_interval_message(status, loop.plan))
+            interval = _interval_message(status, loop.plan)
+            loop.interval_pub.publish(interval)
+            if self._foxglove is not None:
+                self._foxglove.interval(number, interval, time.time_ns())
             if loop.recorder is not None:
                 own = DiagnosticArray()
                 own.header.stamp = stamp
@@ -501,6 +521,8 @@ class MatiMonitorNode(Node):
                 loop.recorder.add_status(serialize_message(own), time.time_ns())
         self._status_pub.publish(array)
         self._diag_pub.publish(array)
+        if self._foxglove is not None:
+            self._foxglove.status(array, time.time_ns())
 
     # ------------------------------------------------------------------ shutdown
 
@@ -516,6 +538,8 @@ class MatiMonitorNode(Node):
         if self._closed:
             return
         self._closed = True
+        if self._foxglove is not None:
+            self._foxglove.close()
         for loop in self._loops:
             if loop.recorder is not None:
                 for path in loop.recorder.close():

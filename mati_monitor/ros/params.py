@@ -77,6 +77,22 @@ def _record(name: str, value) -> str:
     return value
 
 
+def _port(name: str, value) -> int:
+    # Statically typed (integer); the descriptor's range makes rclpy refuse others too.
+    if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= 65535:
+        raise ConfigError(f'parameter {name} must be a port number 0..65535 (0: off), found '
+                          f'{value!r}')
+    return value
+
+
+def _host(name: str, value) -> str:
+    host = _string(name, value)
+    if not host:
+        raise ConfigError(f'parameter {name} is empty: give an address to bind, e.g. '
+                          '127.0.0.1 (this machine only)')
+    return host
+
+
 def _flag(name: str, value) -> bool:
     # Statically typed (bool): rclpy refuses other types before any checker runs.
     return bool(value)
@@ -117,6 +133,7 @@ class ParamSpec:
     check: Callable[[str, object], object]
     read_only: bool = True
     dynamic_typing: bool = False
+    integer_range: tuple[int, int] | None = None
 
 
 #: The node's parameters, in declaration order (``use_sim_time`` is rclpy's own).
@@ -144,6 +161,11 @@ PARAMETERS: tuple[ParamSpec, ...] = (
               'is started.', _bytes, dynamic_typing=True),
     ParamSpec('use_certificate_cache', True, 'Reuse a saved certificate whose model digest '
               'matches (it is checked again on load).', _flag),
+    ParamSpec('foxglove_port', 0, 'Port of the Foxglove WebSocket server serving /mati_status, '
+              'the interval topics and the events (0: off; needs the foxglove extra).', _port,
+              integer_range=(0, 65535)),
+    ParamSpec('foxglove_host', '127.0.0.1', 'Address the Foxglove WebSocket server binds '
+              '(127.0.0.1: this machine only).', _host),
 )
 
 _BY_NAME: dict[str, ParamSpec] = {spec.name: spec for spec in PARAMETERS}
@@ -154,8 +176,14 @@ RUNTIME: frozenset[str] = frozenset(spec.name for spec in PARAMETERS if not spec
 
 def descriptor(spec: ParamSpec) -> ParameterDescriptor:
     """The ``ParameterDescriptor`` the node declares ``spec`` with."""
-    return ParameterDescriptor(description=spec.description, read_only=spec.read_only,
-                               dynamic_typing=spec.dynamic_typing)
+    result = ParameterDescriptor(description=spec.description, read_only=spec.read_only,
+                                 dynamic_typing=spec.dynamic_typing)
+    if spec.integer_range is not None:
+        from rcl_interfaces.msg import IntegerRange
+
+        low, high = spec.integer_range
+        result.integer_range = [IntegerRange(from_value=low, to_value=high, step=1)]
+    return result
 
 
 def check_all(values: Mapping[str, object]) -> dict[str, object]:
