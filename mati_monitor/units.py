@@ -9,7 +9,7 @@ import time
 from fractions import Fraction
 
 __all__ = ['NS_PER_S', 'seconds', 'ns_floor', 'ns_ceil', 'format_seconds', 'format_fixed',
-           'format_stamp', 'format_stamp_exact', 'format_interval_exact']
+           'format_stamp', 'format_stamp_exact', 'format_interval_exact', 'format_si']
 
 NS_PER_S = 1_000_000_000
 
@@ -73,3 +73,18 @@ def format_interval_exact(ns: int) -> str:
     """A duration in seconds, exact to the nanosecond, without trailing zeros."""
     text = format_stamp_exact(ns).rstrip('0')
     return text + '0' if text.endswith('.') else text
+
+
+def format_si(value: float, unit: str = '') -> str:
+    """A count or rate with three significant digits and a k/M/G prefix where it has one.
+
+    ``format_si(850, 'msgs/s')`` is ``'850 msgs/s'``, ``format_si(12_345, 'msgs/s')`` is
+    ``'12.3 k msgs/s'``, ``format_si(1.52e6)`` is ``'1.52 M'``: readable for a handful of small
+    bags and for a fleet of millions alike.
+    """
+    magnitude = abs(value)
+    for prefix, scale in (('G', 1e9), ('M', 1e6), ('k', 1e3)):
+        if magnitude >= scale * 0.9995:   # what would round to 1000 of the next prefix down
+            return f'{value / scale:.3g} {prefix} {unit}'.rstrip()
+    text = f'{value:.0f}' if magnitude >= 100 or value == int(value) else f'{value:.3g}'
+    return f'{text} {unit}'.rstrip()

@@ -214,3 +214,45 @@ def test_unknown_type_without_definition_needs_an_explicit_stamp(tmp_path, capsy
     assert code == 1, err
     assert [item['interval_ns'] for item in by_receive['loops'][0]['violations']] == \
         [150 * MS, MATI + 1, 250 * MS]
+
+
+def test_fleet_over_mixed_formats_gives_one_report(tmp_path, capsys):
+    import xml.etree.ElementTree as ET
+
+    from mati_monitor.units import format_si
+
+    messages, logs = _plan()
+    root = tmp_path / 'fleet'
+    bags = {kind: write_format(kind, root / kind / 'run', messages, logs) for kind in FORMATS}
+    config = _config(tmp_path)
+    out_json, out_junit, report = tmp_path / 'f.json', tmp_path / 'f.xml', tmp_path / 'report'
+    code = main(['fleet', str(root), '--config', str(config), '--jobs', '1', '--json',
+                 str(out_json), '--junit', str(out_junit), '--report', str(report)])
+    _, err = capsys.readouterr()
+    assert code == 1, err
+    doc = json.loads(out_json.read_text())
+    assert sorted(item['bag'] for item in doc['bags']) == sorted(map(str, bags.values()))
+    assert all(item['error'] is None for item in doc['bags'])
+    # Each bag is what mati replay --json says of it, and all say what the MCAP bag says.
+    _, mcap, _ = _replay(capsys, bags['mcap'], '--config', config)
+    for item in doc['bags']:
+        assert item['loops'] == mcap['loops'], item['bag']
+    suites = ET.parse(out_junit).getroot().findall('testsuite')
+    assert sorted(suite.get('name') for suite in suites) == sorted(map(str, bags.values()))
+    assert all(suite.find('testcase/failure') is not None for suite in suites)
+    page = (report / 'index.html').read_text()
+    assert all(str(path) in page for path in bags.values())
+    # The progress line reads naturally for a handful of small bags.
+    final = [line for line in err.splitlines() if line.startswith('mati fleet: 4/4 bag(s)')]
+    assert len(final) == 1, err
+    total = len(messages) * len(FORMATS)
+    assert f'{format_si(total)} message(s) (' in final[0] and 'msgs/s)' in final[0]
+    assert '0.00 M' not in err
+
+
+def test_format_si_prefixes():
+    from mati_monitor.units import format_si
+
+    assert [format_si(value, 'msgs/s') for value in (0, 7, 850, 12_345, 1_520_000)] == \
+        ['0 msgs/s', '7 msgs/s', '850 msgs/s', '12.3 k msgs/s', '1.52 M msgs/s']
+    assert format_si(999.6) == '1 k' and format_si(0.25) == '0.25'

@@ -414,7 +414,7 @@ def test_discovery_rules(tmp_path):
                             str(tmp_path / 'a' / 'p_all_10.mcap'))
     assert found[3].files == (str(tmp_path / 'db'),)
     (tmp_path / 'empty').mkdir()
-    with pytest.raises(BagError, match='no .mcap file or rosbag2 directory'):
+    with pytest.raises(BagError, match='no .mcap, .db3 or .bag file or rosbag2 directory'):
         discover_bags([tmp_path / 'empty'])
 
 

@@ -103,10 +103,13 @@ class FleetProgress:
         self._drawn = False
 
     def line(self, done: int, messages: int, failed: int) -> str:
-        """The progress text."""
+        """The progress text: bags, messages and their rate with a fitting prefix."""
+        from mati_monitor.units import format_si
+
         elapsed = max(time.monotonic() - self.start, 1e-9)
-        return (f'mati fleet: {done}/{self.total} bag(s), {messages / elapsed / 1e6:.2f} M '
-                f'msgs/s, {failed} failed, {elapsed:.1f} s')
+        return (f'mati fleet: {done}/{self.total} bag(s), {format_si(messages)} message(s) '
+                f'({format_si(messages / elapsed, "msgs/s")}), {failed} failed, '
+                f'{elapsed:.1f} s')
 
     def update(self, done: int, messages: int, failed: int) -> None:
         """Report the counts so far."""

@@ -5,7 +5,8 @@ bag matters: the interval between the last message of one bag and the first of t
 never checked, which is right for separate runs and wrong for the pieces of one recording.
 The rules:
 
-- a ``.mcap`` file is a bag (any file named on the command line is taken as one);
+- a ``.mcap`` file is a bag (any file named on the command line is taken as one), and so are
+  a rosbag2 sqlite3 ``.db3`` file and a ROS 1 ``.bag`` file (read with ``rosbags``);
 - a directory holding ``metadata.yaml`` is one rosbag2 bag (its files are one stream) and is
   not searched further;
 - the node's ``record: all`` split series ``<prefix>_all_<n>.mcap`` in one directory is one
@@ -24,6 +25,8 @@ from mati_monitor.errors import BagError
 __all__ = ['FleetBag', 'discover_bags']
 
 _SPLIT = re.compile(r'^(?P<prefix>.+_all)_(?P<index>\d+)\.mcap$')
+#: Files of the other formats, each one bag: rosbag2 sqlite3 and ROS 1.
+_OTHER_FORMATS = ('.db3', '.bag')
 
 
 @dataclass(frozen=True)
@@ -66,6 +69,8 @@ def _scan(directory: Path, found: list[FleetBag]) -> None:
                 series.setdefault(match['prefix'], []).append((int(match['index']), str(path)))
             else:
                 found.append(FleetBag(str(path), (str(path),)))
+        elif entry.name.endswith(_OTHER_FORMATS):
+            found.append(FleetBag(str(path), (str(path),)))
     for prefix, parts in series.items():
         parts.sort()
         name = str(directory / f'{prefix}_*.mcap') if len(parts) > 1 else parts[0][1]
@@ -107,7 +112,8 @@ def discover_bags(paths: list[str | os.PathLike]) -> tuple[FleetBag, ...]:
         before = len(found)
         _scan(path, found)
         if len(found) == before:
-            raise BagError(f'{path}: no .mcap file or rosbag2 directory found in it')
+            raise BagError(f'{path}: no .mcap, .db3 or .bag file or rosbag2 directory found '
+                           'in it')
     unique: dict[tuple[str, ...], FleetBag] = {}
     for bag in found:
         key = tuple(os.path.realpath(file) for file in bag.files)
