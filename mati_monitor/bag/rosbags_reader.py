@@ -23,9 +23,12 @@ that is not installed either, the answer cannot be known, and the channel must s
 ``stamp: header`` or ``stamp: receive`` itself (``assume_header`` of :meth:`RosbagsBag.arrivals`).
 """
 
+import gc
 import os
 import re
 from collections.abc import Callable, Iterable, Iterator
+from itertools import islice
+from operator import attrgetter
 from pathlib import Path
 from typing import Any
 
@@ -53,6 +56,7 @@ BAG_FORMATS = (MCAP, SQLITE3, ROS1)
 #: Bytes a ROS 1 message needs for its header stamp: seq (4), sec (4), nsec (4).
 ROS1_STAMP_BYTES = 12
 _PROGRESS_EVERY = 1 << 16
+_CONN_ID = attrgetter('id')
 _NUMBERED = re.compile(r'(\d+)')
 
 
@@ -412,15 +416,33 @@ class RosbagsBag:
         log_list: list[int] = []
         data_list: list[bytes] = []
         keep_data = stamp == 'header'
-        for count, (topic, log_ns, _, data) in enumerate(self.messages(selected), 1):
-            index_list.append(lookup[topic])
-            log_list.append(log_ns)
-            if keep_data:
-                data_list.append(data)
-            if progress is not None and count % _PROGRESS_EVERY == 0:
-                progress(count)
-        if progress is not None:
-            progress(len(index_list))
+        errors = _reader_errors()
+        # A million rows held make the cyclic collector rescan them again and again (it
+        # doubled the read time); nothing here forms a cycle.
+        collecting = gc.isenabled()
+        gc.disable()
+        try:
+            for reader in self._open():
+                wanted = [conn for conn in reader.connections if conn.topic in lookup]
+                if not wanted:
+                    continue
+                of_id = {conn.id: lookup[conn.topic] for conn in wanted}.__getitem__
+                rows = reader.messages(wanted)
+                # In batches: the per-message work is rosbags' row iteration, the rest is
+                # done by C loops (zip, map, extend).
+                while batch := list(islice(rows, _PROGRESS_EVERY)):
+                    conns, logs, datas = zip(*batch, strict=True)
+                    index_list.extend(map(of_id, map(_CONN_ID, conns)))
+                    log_list.extend(logs)
+                    if keep_data:
+                        data_list.extend(datas)
+                    if progress is not None:
+                        progress(len(index_list))
+        except errors as exc:
+            raise MalformedRecordError(f'{self.path}: corrupt bag: {_one_line(exc)}') from None
+        finally:
+            if collecting:
+                gc.enable()
         index = np.array(index_list, dtype=np.intp)
         log_time = np.array(log_list, dtype=np.int64)
         if keep_data:
