@@ -1,4 +1,4 @@
-"""Time reading a rosbag2 sqlite3 (``.db3``) bag of a million messages: ``mati replay`` via rosbags.
+"""Time reading a rosbag2 sqlite3 (``.db3``) bag of a million messages with rosbags.
 
 Usage::
 
