@@ -21,8 +21,9 @@
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
-  <!-- cvxpy, clarabel, mcap and mcap-ros2-support have no rosdep keys: pip install them
-       (pip install -e . in this directory installs everything). -->
+  <!-- cvxpy, clarabel, mcap, mcap-ros2-support and rosbags (sqlite3 and ROS 1 bags) have no
+       rosdep keys: pip install them (pip install -e . in this directory installs everything;
+       pip install -e '.[foxglove]' adds foxglove-sdk for the node's WebSocket server). -->
   <exec_depend>launch</exec_depend>
   <exec_depend>launch_ros</exec_depend>
 
