@@ -151,6 +151,11 @@ def test_bad_sqlite3_bags_are_one_line_exit_2(tmp_path, capsys):
     humble_metadata(directory, ['run_0.db3', 'run_1.db3'], counts)
     assert 'lists missing file run_1.db3' in _one_line_error(capsys, directory, '--config',
                                                              config)
+    # Every file of the series missing: still named as such, not as another storage.
+    only = tmp_path / 'only_metadata'
+    only.mkdir()
+    humble_metadata(only, ['only_0.db3'], counts)
+    assert 'lists missing file only_0.db3' in _one_line_error(capsys, only, '--config', config)
     # An empty metadata.yaml.
     (directory / 'metadata.yaml').write_text('')
     assert 'not a rosbag2 metadata file (it is empty)' in _one_line_error(

@@ -96,9 +96,12 @@ def bag_format(path: str | os.PathLike) -> str:
     metadata = path / 'metadata.yaml'
     has_db3 = any(path.glob('*.db3'))
     if metadata.is_file():
-        if not has_db3:
-            return MCAP  # the MCAP reader judges the metadata file and its storage
-        info = _metadata_info(metadata, '.db3')
+        try:
+            info = _metadata_info(metadata, '.db3')
+        except BagError:
+            if has_db3:
+                raise
+            return MCAP  # the MCAP reader names what is wrong with it, for .mcap files
         return SQLITE3 if info.get('storage_identifier') == SQLITE3 else MCAP
     return SQLITE3 if has_db3 and not any(path.glob('*.mcap')) else MCAP
 
