@@ -143,8 +143,9 @@ def _layout_topics():
     return topics
 
 
-def test_layout_topics_exist_and_input_is_copied(tmp_path, capsys):
-    bag, count = _bag(tmp_path)
+@pytest.mark.parametrize('kind', ['mcap', 'sqlite3', 'ros1'])
+def test_layout_topics_exist_and_input_is_copied(tmp_path, capsys, kind):
+    bag, count = _bag(tmp_path, kind)
     out = tmp_path / 'with_input.mcap'
     code = main(['replay', str(bag), '--config', str(_config(tmp_path)),
                  '--annotate', str(out), '--annotate-with-input'])
@@ -160,7 +161,23 @@ def test_layout_topics_exist_and_input_is_copied(tmp_path, capsys):
                   for cid, n in stats.statistics.channel_message_counts.items()}
     # The loop's own topics, not the others.
     assert counts['/t/x1'] + counts['/t/x2'] == count and '/t/other' not in counts
-    assert schemas['/t/x2'] == 'geometry_msgs/msg/PointStamped'
+    # As stored, with the schema: CDR with ros2msg, ROS 1 with its own ros1msg definition.
+    with open(out, 'rb') as handle:
+        summary = make_reader(handle).get_summary()
+    channel = next(c for c in summary.channels.values() if c.topic == '/t/x2')
+    schema = summary.schemas[channel.schema_id]
+    if kind == 'ros1':
+        assert (channel.message_encoding, schema.encoding, schema.name) == \
+            ('ros1', 'ros1msg', 'geometry_msgs/PointStamped')
+        assert schema.data.decode().startswith('std_msgs/Header header')
+    else:
+        assert (channel.message_encoding, schema.encoding, schema.name) == \
+            ('cdr', 'ros2msg', 'geometry_msgs/msg/PointStamped')
+        with open(out, 'rb') as handle:
+            decoded = [msg for _, _, _, msg in make_reader(
+                handle, decoder_factories=[DecoderFactory()]).iter_decoded_messages(
+                    topics=['/t/x2'])]
+        assert len(decoded) == counts['/t/x2'] and decoded[0].point.x == 1.5
 
 
 def test_bad_annotate_target_is_one_line_exit_2(tmp_path, capsys):

@@ -57,8 +57,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.epilog = _EPILOG
     parser.formatter_class = argparse.RawDescriptionHelpFormatter
     parser.add_argument('bags', type=Path, nargs='+', metavar='BAG_OR_DIR',
-                        help='.mcap file, rosbag2 directory, or a directory searched '
-                             'recursively for them; each bag is checked on its own')
+                        help='.mcap, .db3 or ROS 1 .bag file, rosbag2 directory, or a '
+                             'directory searched recursively for them; each bag is checked on '
+                             'its own')
     parser.add_argument('--config', type=Path, required=True, metavar='LOOPS.yaml',
                         help='loop config (the one the node uses)')
     parser.add_argument('--jobs', type=_jobs, metavar='N',

@@ -66,8 +66,8 @@ _PROGRESS_MIN = 200_000
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Arguments of ``mati replay``."""
     parser.add_argument('bags', type=Path, nargs='+', metavar='BAG',
-                        help='.mcap file or rosbag2 directory; several are read in order as '
-                             'one stream')
+                        help='.mcap file, rosbag2 directory (mcap or sqlite3), .db3 file or '
+                             'ROS 1 .bag file; several are read in order as one stream')
     parser.add_argument('--config', type=Path, required=True, metavar='LOOPS.yaml',
                         help='loop config (the one the node uses)')
     parser.add_argument('--json', action='store_true',
