@@ -250,7 +250,7 @@ class RosbagsBag:
             except errors as exc:
                 raise UnreadableBagError(f'{self.path}: cannot read the bag: '
                                          f'{_one_line(exc)}') from None
-            self._topics, self._connections = self._collect_topics()
+            self._topics = self._collect_topics()
         except BaseException:
             self.close()
             raise
@@ -285,9 +285,8 @@ class RosbagsBag:
         """``cdr`` (rosbag2) or ``ros1``."""
         return 'ros1' if self.kind == ROS1 else 'cdr'
 
-    def _collect_topics(self) -> tuple[dict[str, TopicInfo], dict[str, list]]:
+    def _collect_topics(self) -> dict[str, TopicInfo]:
         topics: dict[str, TopicInfo] = {}
-        connections: dict[str, list] = {}
         counts: dict[str, int] = {}
         for reader in self._readers:
             for conn in reader.connections:
@@ -302,11 +301,10 @@ class RosbagsBag:
                 if known is None or (not known.definition and definition):
                     topics[conn.topic] = TopicInfo(conn.topic, conn.msgtype, encoding,
                                                    definition)
-                connections.setdefault(conn.topic, []).append(conn)
                 counts[conn.topic] = counts.get(conn.topic, 0) + int(conn.msgcount)
-        return ({name: TopicInfo(info.name, info.msg_type, info.message_encoding,
-                                 info.definition, {}, counts[name])
-                 for name, info in topics.items()}, connections)
+        return {name: TopicInfo(info.name, info.msg_type, info.message_encoding,
+                                info.definition, {}, counts[name])
+                for name, info in topics.items()}
 
     @property
     def topics(self) -> dict[str, str]:
