@@ -138,10 +138,10 @@ def test_test_domain_ids_come_from_the_environment(monkeypatch):
 def test_log_lines_and_status_show_the_same_numbers(tmp_path):
     # The case: the log printed 0.0693854, the status 0.06939. Now both 6 decimals.
     from mati_monitor.diagnostics import status_report
+    from mati_monitor.eventlog import violation_line
     from mati_monitor.loops import load_loops
     from mati_monitor.monitor import ChannelSpec, LoopMonitor, MonitorSettings, Violation
     from mati_monitor.plan import plan_loop
-    from mati_monitor.ros._eventlog import violation_line
 
     path = tmp_path / 'loops.yaml'
     path.write_text('loops:\n  - name: lp\n    mati: 0.0693854\n    channels:\n'

@@ -30,8 +30,9 @@ from mati_monitor.bag._evidence import (
     prune_logs,
 )
 from mati_monitor.bag._msgdefs import ROS2MSG, definition_text, normalize_type, root_definition
+from mati_monitor.bag._open import open_bag
 from mati_monitor.bag._qos import OfferedQos, offered_qos_yaml, qos_profiles_yaml
-from mati_monitor.bag._reader import Arrivals, Bag, RawMessage, TopicInfo, open_bag
+from mati_monitor.bag._reader import Arrivals, Bag, RawMessage, TopicInfo
 from mati_monitor.bag._recorder import RECORD_MODES, EventRecorder
 from mati_monitor.bag._records import (
     LIBRARY,

@@ -57,8 +57,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.epilog = _EPILOG
     parser.formatter_class = argparse.RawDescriptionHelpFormatter
     parser.add_argument('bags', type=Path, nargs='+', metavar='BAG_OR_DIR',
-                        help='.mcap file, rosbag2 directory, or a directory searched '
-                             'recursively for them; each bag is checked on its own')
+                        help='.mcap, .db3 or ROS 1 .bag file, rosbag2 directory, or a '
+                             'directory searched recursively for them; each bag is checked on '
+                             'its own')
     parser.add_argument('--config', type=Path, required=True, metavar='LOOPS.yaml',
                         help='loop config (the one the node uses)')
     parser.add_argument('--jobs', type=_jobs, metavar='N',
@@ -103,10 +104,13 @@ class FleetProgress:
         self._drawn = False
 
     def line(self, done: int, messages: int, failed: int) -> str:
-        """The progress text."""
+        """The progress text: bags, messages and their rate with a fitting prefix."""
+        from mati_monitor.units import format_si
+
         elapsed = max(time.monotonic() - self.start, 1e-9)
-        return (f'mati fleet: {done}/{self.total} bag(s), {messages / elapsed / 1e6:.2f} M '
-                f'msgs/s, {failed} failed, {elapsed:.1f} s')
+        return (f'mati fleet: {done}/{self.total} bag(s), {format_si(messages)} message(s) '
+                f'({format_si(messages / elapsed, "msgs/s")}), {failed} failed, '
+                f'{elapsed:.1f} s')
 
     def update(self, done: int, messages: int, failed: int) -> None:
         """Report the counts so far."""

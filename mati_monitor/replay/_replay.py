@@ -9,8 +9,10 @@ core, :class:`~mati_monitor.monitor.LoopMonitor`, through its vectorised
 :meth:`~mati_monitor.monitor.LoopMonitor.observe_many`. No rclpy is needed.
 
 A BAG is a ``.mcap`` file or a rosbag2 directory (``metadata.yaml`` plus ``.mcap`` files, or
-just ``.mcap`` files such as the node's ``record: all`` split files); several BAGs are read
-one after the other as one stream. The node's own evidence files are bags like any other.
+just ``.mcap`` files such as the node's ``record: all`` split files), a rosbag2 sqlite3 bag
+(``.db3`` file or directory) or a ROS 1 ``.bag`` file (read with ``rosbags``,
+:mod:`mati_monitor.bag._rosbags_reader`); several BAGs are read one after the other as one
+stream. The node's own evidence files are bags like any other.
 
 The end of the bag
 ------------------
@@ -100,6 +102,7 @@ def replay_bags(
     stamp: str | None = None, use_cache: bool = True, plans: Sequence[LoopPlan] | None = None,
     progress: Callable[[int, int, str], None] | None = None, end_of_bag: str = 'silence',
     on_skip: Callable[[str], None] | None = None,
+    observe: Callable[..., None] | None = None,
 ) -> tuple[LoopReplay, ...]:
     """Replay bags through the monitor core, loop by loop.
 
@@ -126,6 +129,10 @@ def replay_bags(
         node's config, replaying an evidence file of one loop) is skipped and
         ``on_skip(note)`` called with one line; without it such a loop is an error. A loop
         with only some of its topics in the bags is always an error.
+    observe : callable, optional
+        ``observe(loop, plan, stamps, channels, receive, end_ns)`` per loop checked, with
+        the merged arrays the monitor is fed (``mati replay --annotate`` replays them again
+        on the bag's time axis, :mod:`mati_monitor.replay._annotate`).
 
     Returns
     -------
@@ -160,6 +167,11 @@ def replay_bags(
                                              if src == source for chan in loop.channels))
                   for source in set(sources)}
         total = sum(_count(bag, topics) for bag in bags for topics in wanted.values())
+        # Topics whose header stamp the user asked for (--stamp header, or stamp: header in
+        # the config): read even where the bag cannot tell whether the type has a header.
+        assumed = frozenset(chan.topic for loop in loops for chan in loop.channels
+                            if stamp == 'header' or (stamp is None and chan.stamp_given
+                                                     and chan.stamp == 'header'))
         reads: dict[str, list] = {source: [] for source in wanted}
         done = 0
         for bag, path in zip(bags, paths, strict=True):
@@ -174,7 +186,8 @@ def replay_bags(
                         progress(offset + count, total, f'replay: reading {path.name}')
 
                 arrivals = _guarded(path, lambda b=bag, t=present, s=source, r=report:
-                                    b.arrivals(t, s, on_malformed='drop', progress=r))
+                                    b.arrivals(t, s, on_malformed='drop', progress=r,
+                                               assume_header=assumed))
                 done += len(arrivals) + sum(arrivals.malformed)
                 _check_counts(bag, path, arrivals)
                 reads[source].append(arrivals)
@@ -190,7 +203,7 @@ def replay_bags(
         if progress is not None:
             progress(total, total, f'replay: checking {loop.name}')
         results.append(_check_loop(loop, plan, source, reads[source],
-                                   recorded.get(loop.name, []), end_of_bag, end_ns))
+                                   recorded.get(loop.name, []), end_of_bag, end_ns, observe))
     return tuple(results)
 
 
@@ -247,7 +260,8 @@ def _recorded_violations(bags: Sequence, paths: Sequence[Path]) -> dict[str, lis
 
 
 def _check_loop(loop: LoopConfig, plan: LoopPlan, source: str, reads: list,
-                recorded: list, end_of_bag: str, end_ns: int | None) -> LoopReplay:
+                recorded: list, end_of_bag: str, end_ns: int | None,
+                observe: Callable[..., None] | None = None) -> LoopReplay:
     """Merge the loop's channels from every read (in bag order) and run the monitor."""
     channel_of = {chan.topic: index for index, chan in enumerate(loop.channels)}
     stamps, chans, recv = [], [], []
@@ -271,6 +285,8 @@ def _check_loop(loop: LoopConfig, plan: LoopPlan, source: str, reads: list,
     stamps = np.concatenate(stamps) if stamps else empty
     chans = np.concatenate(chans) if chans else empty
     recv = np.concatenate(recv) if recv else empty
+    if observe is not None:
+        observe(loop, plan, stamps, chans, recv, end_ns)
     monitor = monitor_for(plan)
     exact = monitor.settings.reorder_window_ns == 0
     used = np.zeros(stamps.size, dtype=bool) if exact else None
