@@ -18,7 +18,7 @@ import pytest
 from test_replay import BASE, MS, TYPES, _cdr, _json
 
 from mati_monitor.bag import BagWriter
-from mati_monitor.certify import load_or_certify, require
+from mati_monitor.certify import discrete_lines, load_or_certify, require
 from mati_monitor.certify._model import load_model
 from mati_monitor.certify.discrete._problem import DiscreteProblem
 from mati_monitor.certify.discrete._store import (
@@ -333,3 +333,13 @@ def test_the_loop_rr_order_is_the_order_certified():
     # Two nodes: the order (1, 0) is the same cycle as (0, 1), so the same limit.
     assert result.limit_s == pytest.approx(load_or_certify_discrete(model)[0].limit_s,
                                            rel=1e-9)
+
+
+def test_the_footer_names_the_lyapunov_function_each_protocol_is_proven_with():
+    # Round robin: one P per position in the order (periodic), sampled data: one common P.
+    rr, _ = load_or_certify_discrete(load_model(CONFIG / 'example2_rr.yaml'))
+    sd, _ = load_or_certify_discrete(load_model(CONFIG / 'example2_sd.yaml'))
+    rr_footer, sd_footer = discrete_lines(rr)[-1], discrete_lines(sd)[-1]
+    assert 'a periodic quadratic Lyapunov function' in rr_footer
+    assert 'one P per position in the order' in rr_footer and 'common' not in rr_footer
+    assert 'a common quadratic Lyapunov function' in sd_footer

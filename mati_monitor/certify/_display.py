@@ -30,8 +30,12 @@ def discrete_lines(result, origin: str | None = None) -> list[str]:
     widths = [max(len(c), *(len(r[j]) for r in rows)) for j, c in enumerate(cols)]
     lines.append('  '.join(c.rjust(w) for c, w in zip(cols, widths, strict=True)))
     lines += ['  '.join(v.rjust(w) for v, w in zip(r, widths, strict=True)) for r in rows]
+    # Round robin is proven with one P per position in the order (a periodic function);
+    # sampled data (with or without delay) with one common P.
+    lyapunov = ('a periodic quadratic Lyapunov function of the sampled loop, one P per '
+                'position in the order' if result.protocol == 'RR' else
+                'a common quadratic Lyapunov function of the sampled loop')
     lines.append('discrete: every interval sequence with h_min <= h_k <= tau and delays '
-                 '0 <= d_k <= min(h_k, MAD) keeps the loop exponentially stable (a common '
-                 'quadratic Lyapunov function of the sampled loop, proven over the continuum '
-                 'of intervals).')
+                 '0 <= d_k <= min(h_k, MAD) keeps the loop exponentially stable '
+                 f'({lyapunov}, proven over the continuum of intervals).')
     return lines

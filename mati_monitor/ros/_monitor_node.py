@@ -10,7 +10,6 @@ of :mod:`mati_monitor.ros._params`; the process around it (signals, exit codes) 
 """
 
 import os
-import re
 import sys
 import time
 from pathlib import Path
@@ -24,6 +23,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rclpy.serialization import serialize_message
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
+from mati_monitor.annotations import events_topic, interval_topic
 from mati_monitor.diagnostics import (
     INTERVAL_LAYOUT,
     interval_values,
@@ -179,7 +179,6 @@ class MatiMonitorNode(Node):
         host, port = self._params['foxglove_host'], self._params['foxglove_port']
         if not port:
             return
-        from mati_monitor.annotations import events_topic
         from mati_monitor.ros._foxglove_server import FoxgloveLive
 
         topics = [(self._interval_topic(loop.plan.config.name),
@@ -189,11 +188,8 @@ class MatiMonitorNode(Node):
         self.get_logger().info(f'Foxglove WebSocket server on ws://{host}:{self._foxglove.port}')
 
     def _interval_topic(self, loop_name: str) -> str:
-        # /mati_status/<loop>/interval; a loop name that is no topic token is mapped to one.
-        token = re.sub(r'[^A-Za-z0-9_]', '_', loop_name)
-        if not token[:1].isalpha():
-            token = 'loop_' + token
-        return self._resolve('status_topic', f'{self._status_topic}/{token}/interval')
+        # /mati_status/<loop>/interval, named as replay --annotate names it.
+        return self._resolve('status_topic', interval_topic(self._status_topic, loop_name))
 
     # ------------------------------------------------------------------ set-up
 
