@@ -21,15 +21,17 @@ os.environ.setdefault('OPENBLAS_NUM_THREADS', '1')
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from mati_monitor.certify._model import load_model  # noqa: E402
-from mati_monitor.certify.discrete._problem import certify_discrete  # noqa: E402
+from mati_monitor.certify import load_model  # noqa: E402
+from mati_monitor.certify.discrete import SEARCH_MAX_TRIALS, certify_discrete  # noqa: E402
 
+#: (model, MADs, h_min, bisection trials): the search is limited by work, not seconds.
 CASES = (
-    ('example2_sd', (0.0,), None, None),
-    ('example2_sd_inputs', (0.0,), None, None),
-    ('example2_sd', (0.0, 0.2), None, None),
-    ('batch_reactor_sd', (0.0,), None, None),
-    ('batch_reactor_rr', (0.0,), 0.001, 30.0),
+    ('example2_sd', (0.0,), None, SEARCH_MAX_TRIALS),
+    ('example2_sd_inputs', (0.0,), None, SEARCH_MAX_TRIALS),
+    ('example2_sd', (0.0, 0.2), None, SEARCH_MAX_TRIALS),
+    ('batch_reactor_sd', (0.0,), None, SEARCH_MAX_TRIALS),
+    ('batch_reactor_rr', (0.0,), 0.001, SEARCH_MAX_TRIALS),
+    ('example2_rr', (0.0,), None, SEARCH_MAX_TRIALS),
 )
 
 
@@ -39,12 +41,12 @@ def main() -> int:
     parser.add_argument('--quick', action='store_true', help='Example 2 only')
     parser.add_argument('--no-cli', action='store_true', help='skip the mati certify timings')
     args = parser.parse_args()
-    for name, mads, h_min, budget in CASES:
+    for name, mads, h_min, trials in CASES:
         if args.quick and not name.startswith('example2'):
             continue
         model = load_model(ROOT / 'config' / f'{name}.yaml')
         start = time.monotonic()
-        result = certify_discrete(model, mad_s=mads, h_min_s=h_min, time_budget_s=budget)
+        result = certify_discrete(model, mad_s=mads, h_min_s=h_min, max_trials=trials)
         total = time.monotonic() - start
         for point in result.points:
             print(f'{name:20s} mad {point.mad_s:5.3f}  mati {point.mati_s:.6f} s  '
@@ -59,7 +61,7 @@ def main() -> int:
 
 #: ``mati certify`` runs timed end to end (issue 11: batch reactor RR < 60 s, Example 2 < 10 s).
 CLI_CASES = (('example2_sd', ()), ('example2_sd', ('--mad', '0', '0.2')),
-             ('batch_reactor_sd', ()), ('batch_reactor_rr', ()))
+             ('example2_rr', ()), ('batch_reactor_sd', ()), ('batch_reactor_rr', ()))
 
 
 def cli_timings(quick: bool) -> None:

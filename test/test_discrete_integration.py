@@ -20,14 +20,16 @@ from test_replay import BASE, MS, TYPES, _cdr, _json
 from mati_monitor.bag import BagWriter
 from mati_monitor.certify import discrete_lines, load_or_certify, require
 from mati_monitor.certify._model import load_model
-from mati_monitor.certify.discrete._problem import DiscreteProblem
-from mati_monitor.certify.discrete._store import (
-    DEFAULT_TIME_BUDGET_S,
+from mati_monitor.certify.discrete import (
+    SEARCH_MAX_TRIALS,
+    DiscreteProblem,
+    certify_discrete,
     discrete_cache_path,
     inputs_for,
     load_or_certify_discrete,
 )
 from mati_monitor.cli import _certify as certify_cli
+from mati_monitor.errors import CertificationError
 from mati_monitor.loops import parse_loops
 from mati_monitor.plan import monitor_for, plan_loop
 from mati_monitor.units import NS_PER_S, ns_ceil, ns_floor
@@ -135,8 +137,39 @@ def test_bad_certify_section(tmp_path, certify_extra, message):
     assert len(proc.stderr.strip().splitlines()) == 1
 
 
-def test_cli_budget_default_is_the_library_default():
-    assert certify_cli.DEFAULT_TIME_BUDGET_S == DEFAULT_TIME_BUDGET_S
+def test_cli_trials_default_is_the_library_default():
+    assert certify_cli.DEFAULT_MAX_TRIALS == SEARCH_MAX_TRIALS
+
+
+def test_the_search_is_limited_by_work_not_by_the_machine(tmp_path):
+    # Two cold runs with a tiny limit, one of them while both cores are busy, prove the same
+    # value (issue 18: a budget in seconds gave 0.06513 s idle and 0.064477 s loaded). The
+    # limit is part of the cache key: another limit is another certificate.
+    model = load_model(CONFIG / 'example2_rr.yaml')
+    idle = certify_discrete(model, max_trials=1)
+    burn = 'import time\nend = time.time() + 60\nwhile time.time() < end: pass\n'
+    load = [subprocess.Popen([sys.executable, '-c', burn]) for _ in range(2)]
+    try:
+        busy = certify_discrete(model, max_trials=1)
+    finally:
+        for process in load:
+            process.kill()
+            process.wait()
+    assert [p.mati_s for p in busy.points] == [p.mati_s for p in idle.points]
+    assert [p.grid_points for p in busy.points] == [p.grid_points for p in idle.points]
+    assert idle.points[0].mati_s > 0.0
+    one = discrete_cache_path(model, inputs_for(model, max_trials=1), tmp_path)
+    assert one != discrete_cache_path(model, inputs_for(model), tmp_path)
+    assert inputs_for(model).as_dict()['max_trials'] == SEARCH_MAX_TRIALS
+    with pytest.raises(CertificationError, match='max_trials must be an integer >= 0'):
+        certify_discrete(model, max_trials=-1)
+
+
+def test_the_time_budget_flag_says_what_replaced_it():
+    run = run_cli('certify', CONFIG / 'example2_rr.yaml', '--time-budget', '5')
+    assert run.returncode == 2
+    assert 'was removed: the discrete search is limited by work, --max-trials N' in run.stderr
+    assert 'Traceback' not in run.stderr
 
 
 # ---------------------------------------------------------------- cache and recheck
@@ -183,7 +216,8 @@ def test_cache_round_trip_and_every_tampering_recomputes(tmp_path):
 
 def test_recheck_needs_the_whole_delay_region(tmp_path):
     model = load_model(_model_copy(tmp_path, 'example2_sd', ['mad: [0.2]', 'h_min: 0.05']))
-    result, _ = load_or_certify_discrete(model, directory=tmp_path, time_budget_s=1.0)
+    result, _ = load_or_certify_discrete(model, inputs_for(model, max_trials=0),
+                                         directory=tmp_path)
     (point,) = result.points
     assert point.mati_s >= 0.5 and point.h_min_s == 0.05
     problem = DiscreteProblem(model)
@@ -239,8 +273,8 @@ def test_plan_method_paper_and_tod(tmp_path):
 def test_plan_checks_the_mad_of_the_point_it_uses(tmp_path):
     path = _model_copy(tmp_path, 'example2_sd', ['mad: [0.2]', 'h_min: 0.05'])
     model = load_model(path)
-    # Fill the cache with a short budget (a smaller, still proven MATI); the plan rechecks it.
-    result, _ = load_or_certify_discrete(model, time_budget_s=1.0)
+    # Fill the cache (the plan's inputs); the plan rechecks it.
+    result, _ = load_or_certify_discrete(model)
     plan = plan_loop(_loop(path, channels=(('/x', 0),)))
     assert plan.origin == 'cache' and plan.method == 'discrete'
     assert plan.mati_ns == ns_floor(result.points[0].mati_s)
@@ -306,7 +340,7 @@ def test_replay_latches_warn_on_an_interval_below_h_min(tmp_path, capsys):
 
 def test_replay_checks_delays_against_the_mad(tmp_path, capsys):
     path = _model_copy(tmp_path, 'example2_sd', ['mad: [0.2]', 'h_min: 0.05'])
-    load_or_certify_discrete(load_model(path), time_budget_s=1.0)    # cache, short budget
+    load_or_certify_discrete(load_model(path))    # fill the cache the replay then rechecks
     messages = [('/t/x1', BASE + n * 300 * MS) for n in range(12)]
     delays = [2 * MS] * 12
     delays[6] = 250 * MS                                           # > MAD 0.2 s

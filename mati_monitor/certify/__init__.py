@@ -86,13 +86,13 @@ __all__ = ['Backend', 'backend_for', 'mati_bound', 'Certificate', 'DeltaResult',
            # loaded on first use
            'LmiProgram', 'SosProgram', 'certify_discrete', 'DiscreteResult', 'DiscretePoint',
            'load_or_certify_discrete', 'constant_interval_limit', 'inputs_for',
-           'DEFAULT_TIME_BUDGET_S']
+           'SEARCH_MAX_TRIALS']
 
 _DISCRETE = 'mati_monitor.certify.discrete'
 _LAZY = {'LmiProgram': 'mati_monitor.certify._lmi', 'SosProgram': 'mati_monitor.certify.sos',
          **{name: _DISCRETE for name in ('certify_discrete', 'DiscreteResult', 'DiscretePoint',
                                          'load_or_certify_discrete', 'constant_interval_limit',
-                                         'inputs_for', 'DEFAULT_TIME_BUDGET_S')}}
+                                         'inputs_for', 'SEARCH_MAX_TRIALS')}}
 
 
 def __getattr__(name: str) -> Any:

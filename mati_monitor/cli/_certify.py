@@ -19,12 +19,32 @@ from mati_monitor.certify import discrete_lines
 from mati_monitor.errors import EXIT_OK, EXIT_USAGE
 from mati_monitor.units import format_down, format_up
 
-#: Repeated here (not imported) so that ``mati --help`` does not load the certify stack;
-#: test_cli_certify checks it equals discrete_store.DEFAULT_TIME_BUDGET_S.
-DEFAULT_TIME_BUDGET_S = 20.0
+#: Repeated here (not imported) so that ``mati --help`` does not load scipy;
+#: test_discrete_integration checks it equals certify.SEARCH_MAX_TRIALS.
+DEFAULT_MAX_TRIALS = 12
 
 __all__ = ['add_arguments', 'run', 'format_table', 'positive_float', 'nonnegative_float',
            'step_float', 'format_down', 'format_up']
+
+
+class _Removed(argparse.Action):
+    """``--time-budget`` (removed): one line that says what replaced it."""
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        parser.error(f'{option_string} was removed: the discrete search is limited by work, '
+                     '--max-trials N, so that a model gives the same certificate on any '
+                     'machine, idle or loaded')
+
+
+def nonnegative_int(text: str) -> int:
+    """An integer >= 0 (argparse type)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f'expected an integer >= 0, found {text!r}') from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f'expected an integer >= 0, found {text!r}')
+    return value
 
 
 def positive_float(text: str) -> float:
@@ -88,11 +108,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--mad', type=nonnegative_float, nargs='+', metavar='D',
                         help='maximum allowable delay(s) of the discrete certificate, one MATI '
                              "each (sampled data; default: the model's certify.mad, else 0)")
-    parser.add_argument('--time-budget', type=positive_float, metavar='S',
-                        default=DEFAULT_TIME_BUDGET_S,
-                        help='seconds per MAD after which the discrete search stops refining '
-                             'and reports the largest value proven so far (default '
-                             f'{DEFAULT_TIME_BUDGET_S:g}; it only lowers the MATI)')
+    parser.add_argument('--max-trials', type=nonnegative_int, metavar='N',
+                        default=DEFAULT_MAX_TRIALS,
+                        help='bisection trials per MAD after which the discrete search reports '
+                             'the largest value proven so far (default '
+                             f'{DEFAULT_MAX_TRIALS}; a limit of work, not of seconds: the same '
+                             'model gives the same certificate on any machine)')
+    parser.add_argument('--time-budget', action=_Removed, nargs='?', help=argparse.SUPPRESS)
 
 
 def format_table(cert, discrete=None, discrete_origin: str | None = None) -> str:
@@ -193,6 +215,7 @@ def run(args: argparse.Namespace) -> int:
     from mati_monitor.certify import (
         DEFAULT_MAX_SOLVES,
         best_point,
+        inputs_for,
         load_model,
         load_or_certify,
         load_or_certify_discrete,
@@ -215,7 +238,7 @@ def run(args: argparse.Namespace) -> int:
     discrete, discrete_origin = None, None
     if use_discrete:
         discrete, discrete_origin = load_or_certify_discrete(
-            model, use_cache=not args.no_cache, time_budget_s=args.time_budget)
+            model, inputs_for(model, max_trials=args.max_trials), use_cache=not args.no_cache)
         if discrete is None:
             discrete_origin = None  # the method does not apply (best keeps the paper's)
         if not use_paper and best_point(discrete) is None:

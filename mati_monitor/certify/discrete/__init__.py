@@ -14,6 +14,7 @@ from mati_monitor.certify.discrete._expm_bounds import single_blas_thread
 from mati_monitor.certify.discrete._families import Cell
 from mati_monitor.certify.discrete._problem import (
     H_MIN_FRACTION,
+    SEARCH_MAX_TRIALS,
     SEARCH_REL_TOL,
     DiscreteNotSupportedError,
     DiscretePoint,
@@ -25,7 +26,6 @@ from mati_monitor.certify.discrete._problem import (
 )
 from mati_monitor.certify.discrete._proof import Proof, covers, prove_family, recheck
 from mati_monitor.certify.discrete._store import (
-    DEFAULT_TIME_BUDGET_S,
     FORMAT,
     DiscreteInputs,
     discrete_cache_path,
@@ -38,7 +38,7 @@ from mati_monitor.certify.discrete._store import (
 
 __all__ = ['DiscreteNotSupportedError', 'DiscretePoint', 'DiscreteResult', 'DiscreteProblem',
            'certify_discrete', 'constant_interval_limit', 'networked_signal_map',
-           'H_MIN_FRACTION', 'SEARCH_REL_TOL', 'Cell', 'Proof', 'prove_family', 'recheck',
-           'covers', 'single_blas_thread', 'DiscreteInputs', 'inputs_for',
-           'load_or_certify_discrete', 'discrete_cache_path', 'result_to_json',
-           'result_from_json', 'recheck_result', 'DEFAULT_TIME_BUDGET_S', 'FORMAT']
+           'H_MIN_FRACTION', 'SEARCH_REL_TOL', 'SEARCH_MAX_TRIALS', 'Cell', 'Proof',
+           'prove_family', 'recheck', 'covers', 'single_blas_thread', 'DiscreteInputs',
+           'inputs_for', 'load_or_certify_discrete', 'discrete_cache_path', 'result_to_json',
+           'result_from_json', 'recheck_result', 'FORMAT']

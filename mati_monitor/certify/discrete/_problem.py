@@ -58,7 +58,7 @@ from mati_monitor.errors import CertificationError
 
 __all__ = ['DiscreteNotSupportedError', 'DiscretePoint', 'DiscreteResult', 'DiscreteProblem',
            'certify_discrete', 'constant_interval_limit', 'networked_signal_map',
-           'H_MIN_FRACTION', 'SEARCH_REL_TOL']
+           'H_MIN_FRACTION', 'SEARCH_REL_TOL', 'SEARCH_MAX_TRIALS']
 
 #: Default h_min (round robin, and sampled data with a delay) as a fraction of the
 #: constant-interval limit, which is known before the search: 1/64 gives 1.03 ms for the
@@ -67,6 +67,10 @@ H_MIN_FRACTION = 1.0 / 64.0
 #: The bisection on h_max stops when the gap between proven and unproven is below this
 #: fraction of the proven value (the reported MATI is the proven end, never the other).
 SEARCH_REL_TOL = 1e-2
+#: Bisection trials per point after the ladder: a limit of work, not of seconds, so that the
+#: same model gives the same certificate on any machine, idle or loaded. From the widest
+#: bracket of the ladder (0.1 .. 0.25 of the limit) eight halvings reach SEARCH_REL_TOL.
+SEARCH_MAX_TRIALS = 12
 #: First trial as a fraction of the search's upper bound (the limit); then this ladder down.
 SEARCH_LADDER = (0.98, 0.95, 0.9, 0.75, 0.5, 0.25, 0.1)
 #: Scan of the constant-interval limit: step in the program's time unit, and its range.
@@ -370,7 +374,7 @@ def _scaled_cells(cells, lo: float, hi: float, new_lo: float, new_hi: float):
 
 
 def _point(prob: DiscreteProblem, mad_s: float, h_min_s: float, upper_s: float,
-           budget_s: float | None) -> DiscretePoint:
+           max_trials: int) -> DiscretePoint:
     start = time.monotonic()
     best: tuple[float, Proof] | None = None
     failed_at = upper_s
@@ -390,10 +394,12 @@ def _point(prob: DiscreteProblem, mad_s: float, h_min_s: float, upper_s: float,
     if best is None:
         return DiscretePoint(mad_s, 0.0, h_min_s, Verified.FAILED, 0, 0,
                              time.monotonic() - start, last_status)
-    # Bisection between the proven and the unproven value, warm-started from the last cells.
-    while (failed_at - best[0]) > SEARCH_REL_TOL * best[0]:
-        if budget_s is not None and time.monotonic() - start > budget_s:
-            break  # the proven best so far is reported; a larger one stays unclaimed
+    # Bisection between the proven and the unproven value, warm-started from the last cells,
+    # for at most max_trials proofs (the proven best is reported; a larger one stays
+    # unclaimed).
+    trials = 0
+    while (failed_at - best[0]) > SEARCH_REL_TOL * best[0] and trials < max_trials:
+        trials += 1
         h = 0.5 * (best[0] + failed_at)
         w = prob.omega
         warm = _scaled_cells(best[1].cells, h_min_s * w, best[0] * w, h_min_s * w, h * w) \
@@ -412,7 +418,7 @@ def _point(prob: DiscreteProblem, mad_s: float, h_min_s: float, upper_s: float,
 
 
 def certify_discrete(model: Model, *, mad_s=(0.0,), h_min_s: float | None = None,
-                     rr_order=None, time_budget_s: float | None = None) -> DiscreteResult:
+                     rr_order=None, max_trials: int = SEARCH_MAX_TRIALS) -> DiscreteResult:
     """Certify the MATI of a linear loop by the exact discretisation (module docs).
 
     Parameters
@@ -426,9 +432,11 @@ def certify_discrete(model: Model, *, mad_s=(0.0,), h_min_s: float | None = None
         ``H_MIN_FRACTION`` times the constant-interval limit otherwise.
     rr_order : sequence of int, optional
         Round-robin order (default ascending).
-    time_budget_s : float, optional
-        Per point: no further bisection trial starts after this time (the trial under way
-        finishes); the largest value proven so far is reported, which only lowers the MATI.
+    max_trials : int, optional
+        Per point: at most this many bisection trials after the ladder (default
+        :data:`SEARCH_MAX_TRIALS`); the largest value proven so far is reported, so a smaller
+        limit only lowers the MATI. Work, not seconds: the result does not depend on the
+        machine's load.
 
     Returns
     -------
@@ -440,10 +448,10 @@ def certify_discrete(model: Model, *, mad_s=(0.0,), h_min_s: float | None = None
         For protocols or loops the method does not cover.
     """
     with single_blas_thread():
-        return _certify(model, mad_s, h_min_s, rr_order, time_budget_s)
+        return _certify(model, mad_s, h_min_s, rr_order, max_trials)
 
 
-def _certify(model, mad_s, h_min_s, rr_order, time_budget_s) -> DiscreteResult:
+def _certify(model, mad_s, h_min_s, rr_order, max_trials) -> DiscreteResult:
     prob = DiscreteProblem(model, rr_order)
     lim = prob.limit()
     upper_s = (lim if lim is not None else LIMIT_RANGE) / prob.omega
@@ -456,6 +464,9 @@ def _certify(model, mad_s, h_min_s, rr_order, time_budget_s) -> DiscreteResult:
         needs_min = prob.protocol == 'RR' or mad > 0.0
         h_min = (h_min_s if h_min_s is not None else upper_s * H_MIN_FRACTION) \
             if needs_min else 0.0
-        points.append(_point(prob, mad, h_min, upper_s, time_budget_s))
+        if isinstance(max_trials, bool) or not isinstance(max_trials, int) or max_trials < 0:
+            raise DiscreteNotSupportedError(f'{model.name}: max_trials must be an integer '
+                                            f'>= 0, found {max_trials!r}')
+        points.append(_point(prob, mad, h_min, upper_s, max_trials))
     return DiscreteResult(prob.protocol, prob.rr_order, None if lim is None else lim / prob.omega,
                           tuple(points))

@@ -21,6 +21,7 @@ from mati_monitor.certify._methods import discrete_support
 from mati_monitor.certify._model import Model
 from mati_monitor.certify._point import Verified
 from mati_monitor.certify.discrete._problem import (
+    SEARCH_MAX_TRIALS,
     DiscreteNotSupportedError,
     DiscretePoint,
     DiscreteProblem,
@@ -31,15 +32,10 @@ from mati_monitor.errors import CertificationError
 from mati_monitor.files import write_json_atomic
 
 __all__ = ['DiscreteInputs', 'inputs_for', 'load_or_certify_discrete', 'discrete_cache_path',
-           'result_to_json', 'result_from_json', 'recheck_result', 'DEFAULT_TIME_BUDGET_S',
-           'FORMAT']
+           'result_to_json', 'result_from_json', 'recheck_result', 'FORMAT']
 
 FORMAT = 'mati_monitor/discrete-certificate'
 FORMAT_VERSION = 1
-#: Per MAD point: no further bisection trial starts after this many seconds (the trial under
-#: way finishes; the largest value proven so far is reported, never an unproven one). Keeps
-#: ``mati certify`` of the batch reactor with RR under a minute on the 2-core machine.
-DEFAULT_TIME_BUDGET_S = 20.0
 
 
 @dataclass(frozen=True)
@@ -54,26 +50,32 @@ class DiscreteInputs:
         ``certify.mad``.
     rr_order : tuple of int or None
         The round-robin order (None: ascending); ignored unless the protocol is RR.
+    max_trials : int
+        Bisection trials per point (the search's limit of work, part of the key: another
+        limit may prove another value).
     """
 
     h_min_s: float | None
     mad_s: tuple[float, ...]
     rr_order: tuple[int, ...] | None = None
+    max_trials: int = SEARCH_MAX_TRIALS
 
     def as_dict(self) -> dict[str, Any]:
         """The inputs as JSON (also what the cache key hashes)."""
         return {'h_min': self.h_min_s, 'mad': list(self.mad_s),
-                'rr_order': None if self.rr_order is None else list(self.rr_order)}
+                'rr_order': None if self.rr_order is None else list(self.rr_order),
+                'max_trials': self.max_trials}
 
 
-def inputs_for(model: Model, rr_order=None) -> DiscreteInputs:
+def inputs_for(model: Model, rr_order=None,
+               max_trials: int = SEARCH_MAX_TRIALS) -> DiscreteInputs:
     """The discrete inputs of a model's ``certify`` section (and a loop's ``rr_order``)."""
     order = None
     if model.protocol.name == 'RR' and len(model.nodes) > 1 and rr_order is not None:
         order = tuple(int(n) for n in rr_order)
         if order == tuple(range(len(model.nodes))):
             order = None    # the default order: one cache entry
-    return DiscreteInputs(model.h_min_s, tuple(model.mad_s), order)
+    return DiscreteInputs(model.h_min_s, tuple(model.mad_s), order, max_trials)
 
 
 def discrete_cache_path(model: Model, inputs: DiscreteInputs,
@@ -160,7 +162,6 @@ def recheck_result(model: Model, inputs: DiscreteInputs, data: Any) -> DiscreteR
 
 def load_or_certify_discrete(model: Model, inputs: DiscreteInputs | None = None, *,
                              use_cache: bool = True, directory: Path | None = None,
-                             time_budget_s: float | None = DEFAULT_TIME_BUDGET_S,
                              ) -> tuple[DiscreteResult | None, str]:
     """The discrete certificate of a model: from the cache when it rechecks, else computed.
 
@@ -173,9 +174,6 @@ def load_or_certify_discrete(model: Model, inputs: DiscreteInputs | None = None,
         Read and write the cache.
     directory : Path, optional
         Cache directory (default :func:`~mati_monitor.certify.cache_dir`).
-    time_budget_s : float or None
-        Per MAD point (:data:`DEFAULT_TIME_BUDGET_S`; None: no limit). Not part of the cache
-        key: a budget only lowers the MATI, and ``--no-cache`` recomputes.
 
     Returns
     -------
@@ -204,7 +202,7 @@ def load_or_certify_discrete(model: Model, inputs: DiscreteInputs | None = None,
             return cached, 'cache'
     try:
         result = certify_discrete(model, mad_s=inputs.mad_s, h_min_s=inputs.h_min_s,
-                                  rr_order=inputs.rr_order, time_budget_s=time_budget_s)
+                                  rr_order=inputs.rr_order, max_trials=inputs.max_trials)
     except DiscreteNotSupportedError as exc:
         raise CertificationError(str(exc)) from None
     if use_cache:
