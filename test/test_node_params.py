@@ -33,6 +33,11 @@ def _config(tmp_path):
     ('split_bytes', '0', 'split_bytes must be > 0'),
     ('split_bytes', '0.5', 'split_bytes must be >= 1'),
     ('record', 'sometimes', "record must be 'events', 'all' or 'off', found 'sometimes'"),
+    # Issue 21 item 8: beyond the range, one line (was an OverflowError traceback).
+    ('post_trigger_s', '1e308', 'post_trigger_s must be between 0 and 3600, found 1e+308'),
+    ('error_hold_s', '1e308', 'error_hold_s must be between 0 and 3600, found 1e+308'),
+    ('status_period', '1e-9', 'status_period must be between 0.01 and 3600, found 1e-09'),
+    ('max_log_bytes', '1e300', 'max_log_bytes must be between 1 and 4.61169e+18'),
     ('log_dir', "''", 'log_dir is empty'),
     ('config', "''", 'config is empty'),
 ])

@@ -125,6 +125,11 @@ class ParamSpec:
         Numbers are dynamically typed: ``status_period:=2`` (an integer) and
         ``max_log_bytes:=1e9`` (a float) are what users type; ``record`` too, because YAML
         and ``--ros-args`` read a bare ``off`` as the boolean false. ``check`` decides.
+    integer_range : (int, int) or None
+        An integer's range, declared in the descriptor (rclpy refuses values outside).
+    value_range : (float, float) or None
+        The closed range of a dynamically typed number, checked after ``check`` (out of
+        range: one line, exit 2 at start, refused at runtime).
     """
 
     name: str
@@ -134,6 +139,17 @@ class ParamSpec:
     read_only: bool = True
     dynamic_typing: bool = False
     integer_range: tuple[int, int] | None = None
+    value_range: tuple[float, float] | None = None
+
+
+#: Longest duration a seconds parameter takes (an hour): times are int64 ns inside, and a
+#: hold, window or period beyond this is a typo, not a setting.
+MAX_SECONDS = 3600.0
+#: Largest byte count (2**62: far beyond any disk, far below the int64 limit).
+MAX_BYTES = 2**62
+#: Shortest status period: 100 statuses per second and loop is already more than any
+#: dashboard draws; a shorter one (``1e-9``) would busy the node's executor.
+MIN_STATUS_PERIOD_S = 0.01
 
 
 #: The node's parameters, in declaration order (``use_sim_time`` is rclpy's own).
@@ -143,22 +159,23 @@ PARAMETERS: tuple[ParamSpec, ...] = (
     ParamSpec('status_topic', '/mati_status', 'Topic of the DiagnosticArray verdicts.',
               _string),
     ParamSpec('status_period', 1.0, 'Seconds between periodic status messages (also sent at '
-              'once on every change of level).', _positive, read_only=False,
-              dynamic_typing=True),
-    ParamSpec('error_hold_s', 1.0, 'Seconds ERROR (and WARN) stay latched after the event.',
-              _non_negative, dynamic_typing=True),
+              'once on every change of level), 0.01 to 3600.', _positive, read_only=False,
+              dynamic_typing=True, value_range=(MIN_STATUS_PERIOD_S, MAX_SECONDS)),
+    ParamSpec('error_hold_s', 1.0, 'Seconds ERROR (and WARN) stay latched after the event, '
+              '0 to 3600.', _non_negative, dynamic_typing=True, value_range=(0.0, MAX_SECONDS)),
     ParamSpec('log_dir', default_log_dir(), 'Directory of the MCAP evidence files (default '
               '$ROS_HOME/mati_monitor, else ~/.ros/mati_monitor).', _string),
-    ParamSpec('pre_trigger_s', 2.0, 'Seconds of messages kept before a violation.',
-              _non_negative, dynamic_typing=True),
-    ParamSpec('post_trigger_s', 2.0, 'Seconds of messages recorded after a violation.',
-              _non_negative, dynamic_typing=True),
+    ParamSpec('pre_trigger_s', 2.0, 'Seconds of messages kept before a violation, 0 to 3600.',
+              _non_negative, dynamic_typing=True, value_range=(0.0, MAX_SECONDS)),
+    ParamSpec('post_trigger_s', 2.0, 'Seconds of messages recorded after a violation, 0 to '
+              '3600.', _non_negative, dynamic_typing=True, value_range=(0.0, MAX_SECONDS)),
     ParamSpec('record', 'events', "Recording mode: 'events' (files around violations), "
               "'all' (everything, split by size) or 'off'.", _record, dynamic_typing=True),
     ParamSpec('max_log_bytes', 1_000_000_000, 'Disk budget of log_dir; the oldest event '
-              'files are deleted first.', _bytes, dynamic_typing=True),
+              'files are deleted first.', _bytes, dynamic_typing=True,
+              value_range=(1, MAX_BYTES)),
     ParamSpec('split_bytes', 256 * 2**20, "With record 'all': bytes after which a new file "
-              'is started.', _bytes, dynamic_typing=True),
+              'is started.', _bytes, dynamic_typing=True, value_range=(1, MAX_BYTES)),
     ParamSpec('use_certificate_cache', True, 'Reuse a saved certificate whose model digest '
               'matches (it is checked again on load).', _flag),
     ParamSpec('foxglove_port', 0, 'Port of the Foxglove WebSocket server serving /mati_status, '
@@ -172,6 +189,17 @@ _BY_NAME: dict[str, ParamSpec] = {spec.name: spec for spec in PARAMETERS}
 
 #: Names of the parameters that may change while the node runs.
 RUNTIME: frozenset[str] = frozenset(spec.name for spec in PARAMETERS if not spec.read_only)
+
+
+def _check(spec: ParamSpec, value):
+    """The row's checker, then its range (one line naming the parameter and the value)."""
+    checked = spec.check(spec.name, value)
+    if spec.value_range is not None:
+        low, high = spec.value_range
+        if not low <= checked <= high:
+            raise ConfigError(f'parameter {spec.name} must be between {low:g} and {high:g}, '
+                              f'found {value!r}')
+    return checked
 
 
 def descriptor(spec: ParamSpec) -> ParameterDescriptor:
@@ -204,7 +232,7 @@ def check_all(values: Mapping[str, object]) -> dict[str, object]:
     ConfigError
         For the first bad parameter in table order, naming it and its value.
     """
-    checked = {spec.name: spec.check(spec.name, values[spec.name]) for spec in PARAMETERS}
+    checked = {spec.name: _check(spec, values[spec.name]) for spec in PARAMETERS}
     # The one rule across rows: evidence needs somewhere to go.
     if checked['record'] != 'off' and not checked['log_dir']:
         raise ConfigError(f"parameter log_dir is empty ({values['log_dir']!r}) with record "
@@ -223,7 +251,7 @@ def check_changes(changes: Iterable[tuple[str, object]]) -> SetParametersResult:
         if spec is None:
             continue
         try:
-            spec.check(name, value)
+            _check(spec, value)
         except ConfigError as exc:
             return SetParametersResult(successful=False, reason=str(exc))
     return SetParametersResult(successful=True)
