@@ -439,3 +439,19 @@ def test_a_configured_mati_is_the_decimal_written(tmp_path):
     events = [event for stamp in stamps for event in mon.observe(stamp, 0, stamp)]
     violations = [e for e in events if type(e).__name__ == 'Violation']
     assert [v.interval_ns for v in violations] == [300_000_001]
+
+
+@pytest.mark.parametrize('key, value', [
+    ('max_delay_s', '1e308'), ('stamp_tolerance_s', '1e308'), ('reorder_window', '1e308'),
+    ('mati', '1e300'), ('mati', '1e12'), ('reorder_window', '1e9'), ('mati', '1e-10')])
+def test_durations_out_of_range_are_one_line(tmp_path, key, value):
+    # Issue 21 item 8: an OverflowError traceback (1e308) or accepted nonsense (1e12) before.
+    text = (f'loops:\n  - name: lp\n    mati: 0.1\n    {key}: {value}\n'
+            '    channels:\n      - {topic: /a, node: 0}\n')
+    if key == 'mati':
+        text = text.replace('    mati: 0.1\n', '')
+    with pytest.raises(ConfigError) as info:
+        load_loops(_write(tmp_path, text))
+    message = str(info.value)
+    assert '\n' not in message and key in message
+    assert 'at most 1e+06 seconds' in message or 'at least one nanosecond' in message
