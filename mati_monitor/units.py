@@ -11,7 +11,7 @@ from fractions import Fraction
 
 __all__ = ['NS_PER_S', 'seconds', 'ns_floor', 'ns_ceil', 'format_seconds', 'format_fixed',
            'format_stamp', 'format_stamp_exact', 'format_interval_exact', 'format_down',
-           'format_up', 'format_si']
+           'format_up', 'format_si', 'format_ns_down', 'format_ns_up']
 
 NS_PER_S = 1_000_000_000
 
@@ -77,8 +77,8 @@ def format_interval_exact(ns: int) -> str:
     return text + '0' if text.endswith('.') else text
 
 
-def _format_directed(value: float, digits: int, rounding: str) -> str:
-    if not math.isfinite(value):
+def _format_directed(value: float | Decimal, digits: int, rounding: str) -> str:
+    if not isinstance(value, Decimal) and not math.isfinite(value):
         return str(value)
     exact = Decimal(value)    # the double's exact value: no rounding before ours
     if exact == 0:
@@ -116,3 +116,25 @@ def format_si(value: float, unit: str = '') -> str:
             return f'{value / scale:.3g} {prefix} {unit}'.rstrip()
     text = f'{value:.0f}' if magnitude >= 100 or value == int(value) else f'{value:.3g}'
     return f'{text} {unit}'.rstrip()
+
+
+def format_ns_down(ns: int | None, digits: int = 4, missing: str = '-') -> str:
+    """A bound in ns (a MATI, a MAD, a limit) as seconds, rounded down, exactly.
+
+    The one formatter of printed upper bounds: a printed bound never claims more than the
+    one checked (``.4g`` would show a certified 0.005987747 s as 0.005988).
+    """
+    if ns is None:
+        return missing
+    return _format_directed(Decimal(int(ns)).scaleb(-9), digits, ROUND_FLOOR)
+
+
+def format_ns_up(ns: int | float | None, digits: int = 4, missing: str = '-') -> str:
+    """A measured duration or a lower bound (h_min) in ns as seconds, rounded up, exactly.
+
+    Beside :func:`format_ns_down` a comparison reads true as printed: an interval
+    ``> MATI`` never prints as equal to or below it.
+    """
+    if ns is None or (isinstance(ns, float) and not math.isfinite(ns)):
+        return missing
+    return _format_directed(Decimal(ns).scaleb(-9), digits, ROUND_CEILING)

@@ -188,7 +188,8 @@ def test_interval_above_mati_is_error_then_ok_after_hold():
     )
     status = mon.status(stamp)
     assert status.level is Level.ERROR and status.violations == 1
-    assert status.message.startswith('ERROR: interval 0.1 s > MATI 0.1 s at 1000.150 s')
+    # The interval (0.100000001 s) is printed rounded up, the MATI down: '>' reads true.
+    assert status.message.startswith('ERROR: interval 0.1001 s > MATI 0.1 s at 1000.150 s')
     info = events[0].as_dict()
     assert info['interval_s'] == pytest.approx(0.100000001, rel=1e-12)
     assert info['mati_s'] == 0.1 and info['kind'] == 'interval' and info['channel'] == '/ch0'

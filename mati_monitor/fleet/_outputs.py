@@ -16,7 +16,7 @@ from typing import IO
 from mati_monitor import files
 from mati_monitor.errors import ConfigError
 from mati_monitor.fleet._collect import FleetCollector, FleetTotals, LoopRow
-from mati_monitor.units import NS_PER_S
+from mati_monitor.units import NS_PER_S, format_ns_down
 
 __all__ = ['format_table', 'write_atomic', 'check_output_path', 'write_json', 'write_junit',
            'JUNIT_VIOLATIONS']
@@ -123,7 +123,8 @@ def _failure_text(loop: dict) -> tuple[str, str]:
     violations = loop['violations']
     mati_ns = loop['mati_ns']
     worst = max(violations, key=lambda item: item['interval_ns'])
-    message = (f'{len(violations)} violation(s) of the MATI {loop["mati_s"]:.6g} s; longest '
+    message = (f'{len(violations)} violation(s) of the MATI {format_ns_down(mati_ns, 6)} s; '
+               'longest '
                f'interval {worst["interval_ns"] / NS_PER_S:.9g} s = '
                f'{worst["interval_ns"] / mati_ns:.3f} x MATI')
     lines = [f'stamp {item["stamp_ns"] / NS_PER_S:.9f} s: interval '

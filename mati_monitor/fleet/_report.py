@@ -15,6 +15,7 @@ import numpy as np
 from mati_monitor.fleet._collect import FleetCollector, FleetTotals, LoopRow
 from mati_monitor.fleet._outputs import write_atomic
 from mati_monitor.fleet._task import HIST_BINS, HIST_STEP
+from mati_monitor.units import format_down
 
 __all__ = ['write_report', 'REPORT_WORST', 'REPORT_ROWS']
 
@@ -76,7 +77,8 @@ def _traces_png(bag: str, traces: Sequence) -> bytes:
             if over.any():
                 axes.plot(trace.elapsed_s[over], trace.high[over], 'x', color='tab:red',
                           ms=6, label='above the MATI')
-        axes.axhline(trace.mati_s, color='tab:red', lw=1.2, label=f'MATI {trace.mati_s:.4g} s')
+        axes.axhline(trace.mati_s, color='tab:red', lw=1.2,
+                     label=f'MATI {format_down(trace.mati_s)} s')
         axes.axhline(trace.warn_s, color='tab:orange', lw=1, ls='--',
                      label=f'warn {trace.warn_s:.4g} s')
         top = max(float(trace.high.max()) if trace.high.size else 0.0, trace.mati_s)

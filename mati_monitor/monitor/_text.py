@@ -10,7 +10,7 @@ from mati_monitor.monitor._events import (
     Violation,
     WarnEvent,
 )
-from mati_monitor.units import format_seconds, format_stamp
+from mati_monitor.units import format_ns_down, format_ns_up, format_stamp
 
 __all__ = ['status_message', 'warn_text']
 
@@ -56,7 +56,8 @@ def status_message(level: Level, now_ns: int, *, mati_ns: int, warn_ns: int,
     -------
     str
     """
-    mati = f'MATI {format_seconds(mati_ns)} s'
+    # Bounds rounded down, measured durations up (units): a comparison reads true as printed.
+    mati = f'MATI {format_ns_down(mati_ns)} s'
     gap = None if silence_from_ns is None else now_ns - silence_from_ns
     if level is Level.STALE:
         text = 'STALE: no transmission yet'
@@ -67,20 +68,20 @@ def status_message(level: Level, now_ns: int, *, mati_ns: int, warn_ns: int,
         return text + _rejected(rejected)
     if level is Level.ERROR:
         if gap is not None and gap > mati_ns:
-            text = (f'ERROR: silence {format_seconds(gap)} s > {mati} since '
+            text = (f'ERROR: silence {format_ns_up(gap)} s > {mati} since '
                     f'{format_stamp(newest_ns)}')
         else:
             text = _describe_error(last_error, mati)
         return f'{text}; {violations} violation(s) in total' + _rejected(rejected)
     if level is Level.WARN:
         if gap is not None and gap >= warn_ns:
-            return (f'WARN: silent for {format_seconds(gap)} s >= {warn_ratio:g} '
+            return (f'WARN: silent for {format_ns_up(gap)} s >= {warn_ratio:g} '
                     f'x {mati} since {format_stamp(newest_ns)}')
         return 'WARN: ' + warn_text(last_warn, warn_ratio, mati, counts)
     if max_interval_ns is None:
         text = f'OK: no interval yet, {mati}'
     else:
-        text = f'OK: max interval {format_seconds(max_interval_ns)} s of {mati}'
+        text = f'OK: max interval {format_ns_up(max_interval_ns)} s of {mati}'
     if violations:
         text += f'; {violations} violation(s) earlier'
     return text + _rejected(rejected)
@@ -99,15 +100,16 @@ def warn_text(event: WarnEvent, warn_ratio: float, mati: str, counts: dict[str, 
                 f'{event.n}; {counts["persistence_errors"]} persistence error(s) in total')
     if isinstance(event, DelayExceeded):
         limit = 'max_delay' if event.cause == 'max_delay' else 'the certified MAD'
-        return (f'delay {format_seconds(event.delay_ns)} s > {limit} '
-                f'{format_seconds(event.limit_ns)} s at {stamp} on {event.channel}; '
+        return (f'delay {format_ns_up(event.delay_ns)} s > {limit} '
+                f'{format_ns_down(event.limit_ns)} s at {stamp} on {event.channel}; '
                 f'{counts["delay_warnings"]} delay warning(s) in total')
     if isinstance(event, ShortInterval):
-        return (f'interval {format_seconds(event.interval_ns)} s < h_min '
-                f'{format_seconds(event.h_min_ns)} s at {stamp} on {event.channel} (the '
+        # Below a lower bound: the interval down, h_min up (the comparison reads true).
+        return (f'interval {format_ns_down(event.interval_ns)} s < h_min '
+                f'{format_ns_up(event.h_min_ns)} s at {stamp} on {event.channel} (the '
                 f'discrete certificate assumes intervals >= h_min); '
                 f'{counts["short_intervals"]} short interval(s) in total')
-    return (f'interval {format_seconds(event.interval_ns)} s >= {warn_ratio:g} x {mati} at '
+    return (f'interval {format_ns_up(event.interval_ns)} s >= {warn_ratio:g} x {mati} at '
             f'{stamp}')
 
 
@@ -121,9 +123,9 @@ def _rejected(rejected: tuple[int, int]) -> str:
 def _describe_error(event: Violation | GapClosed | None, mati: str) -> str:
     if isinstance(event, GapClosed):
         return (f'ERROR: silence > {mati} after {format_stamp(event.prev_stamp_ns)}, ended at '
-                f'{format_stamp(event.stamp_ns)} after {format_seconds(event.interval_ns)} s')
+                f'{format_stamp(event.stamp_ns)} after {format_ns_up(event.interval_ns)} s')
     if isinstance(event, Violation) and event.kind == 'interval':
-        return (f'ERROR: interval {format_seconds(event.interval_ns)} s > {mati} at '
+        return (f'ERROR: interval {format_ns_up(event.interval_ns)} s > {mati} at '
                 f'{format_stamp(event.stamp_ns)}')
     if isinstance(event, Violation):
         return f'ERROR: silence > {mati} after {format_stamp(event.prev_stamp_ns)}'
