@@ -137,8 +137,12 @@ def test_bad_certify_section(tmp_path, certify_extra, message):
     assert len(proc.stderr.strip().splitlines()) == 1
 
 
-def test_cli_trials_default_is_the_library_default():
-    assert certify_cli.DEFAULT_MAX_TRIALS == SEARCH_MAX_TRIALS
+def test_trials_default_is_one_constant_and_a_model_key(tmp_path):
+    assert certify_cli.DEFAULT_MAX_TRIALS == SEARCH_MAX_TRIALS == 12
+    model = load_model(_model_copy(tmp_path, 'example2_rr', ['max_trials: 3']))
+    assert model.max_trials == 3 and inputs_for(model).max_trials == 3
+    assert inputs_for(model, max_trials=5).max_trials == 5
+    assert load_model(CONFIG / 'example2_rr.yaml').max_trials == SEARCH_MAX_TRIALS
 
 
 def test_the_search_is_limited_by_work_not_by_the_machine(tmp_path):
@@ -215,9 +219,9 @@ def test_cache_round_trip_and_every_tampering_recomputes(tmp_path):
 
 
 def test_recheck_needs_the_whole_delay_region(tmp_path):
-    model = load_model(_model_copy(tmp_path, 'example2_sd', ['mad: [0.2]', 'h_min: 0.05']))
-    result, _ = load_or_certify_discrete(model, inputs_for(model, max_trials=0),
-                                         directory=tmp_path)
+    model = load_model(_model_copy(tmp_path, 'example2_sd',
+                                   ['mad: [0.2]', 'h_min: 0.05', 'max_trials: 0']))
+    result, _ = load_or_certify_discrete(model, directory=tmp_path)
     (point,) = result.points
     assert point.mati_s >= 0.5 and point.h_min_s == 0.05
     problem = DiscreteProblem(model)
@@ -271,7 +275,8 @@ def test_plan_method_paper_and_tod(tmp_path):
 
 
 def test_plan_checks_the_mad_of_the_point_it_uses(tmp_path):
-    path = _model_copy(tmp_path, 'example2_sd', ['mad: [0.2]', 'h_min: 0.05'])
+    # max_trials 0: the ladder's first proof (a smaller MATI, still proven) keeps it short.
+    path = _model_copy(tmp_path, 'example2_sd', ['mad: [0.2]', 'h_min: 0.05', 'max_trials: 0'])
     model = load_model(path)
     # Fill the cache (the plan's inputs); the plan rechecks it.
     result, _ = load_or_certify_discrete(model)
@@ -339,7 +344,7 @@ def test_replay_latches_warn_on_an_interval_below_h_min(tmp_path, capsys):
 
 
 def test_replay_checks_delays_against_the_mad(tmp_path, capsys):
-    path = _model_copy(tmp_path, 'example2_sd', ['mad: [0.2]', 'h_min: 0.05'])
+    path = _model_copy(tmp_path, 'example2_sd', ['mad: [0.2]', 'h_min: 0.05', 'max_trials: 0'])
     load_or_certify_discrete(load_model(path))    # fill the cache the replay then rechecks
     messages = [('/t/x1', BASE + n * 300 * MS) for n in range(12)]
     delays = [2 * MS] * 12

@@ -37,7 +37,12 @@ from mati_monitor.certify._engine import (
     recheck,
     require,
 )
-from mati_monitor.certify._methods import CertifyMethod, discrete_support, with_certify_inputs
+from mati_monitor.certify._methods import (
+    DEFAULT_MAX_TRIALS,
+    CertifyMethod,
+    discrete_support,
+    with_certify_inputs,
+)
 from mati_monitor.certify._model import (
     LinearNCS,
     Model,
@@ -76,13 +81,13 @@ from mati_monitor.certify._select import (
 __all__ = ['Backend', 'backend_for', 'mati_bound', 'Certificate', 'DeltaResult', 'cache_dir',
            'versions', 'weakest_verification', 'discrete_lines', 'certify', 'load_or_certify',
            'recheck', 'require', 'cache_path', 'DEFAULT_STEP', 'DEFAULT_MAX_SOLVES',
-           'CertifyMethod', 'discrete_support', 'with_certify_inputs', 'LinearNCS', 'Model',
-           'load_model', 'parse_model', 'ncs_from_plant_controller', 'with_protocol', 'KPoint',
-           'Verified', 'Polynomial', 'parse_expression', 'PolynomialLoop', 'Protocol',
-           'ProtocolName', 'make_protocol', 'persistent', 'is_checked', 'SearchResult',
-           'search_k', 'Method', 'Bound', 'Best', 'Selection', 'certify_loop', 'best_of',
-           'best_point', 'wanted', 'certified_ns', 'persistence_bounds', 'PERSISTENCE_SPAN',
-           'PAPER', 'DISCRETE',
+           'CertifyMethod', 'DEFAULT_MAX_TRIALS', 'discrete_support', 'with_certify_inputs',
+           'LinearNCS', 'Model', 'load_model', 'parse_model', 'ncs_from_plant_controller',
+           'with_protocol', 'KPoint', 'Verified', 'Polynomial', 'parse_expression',
+           'PolynomialLoop', 'Protocol', 'ProtocolName', 'make_protocol', 'persistent',
+           'is_checked', 'SearchResult', 'search_k', 'Method', 'Bound', 'Best', 'Selection',
+           'certify_loop', 'best_of', 'best_point', 'wanted', 'certified_ns',
+           'persistence_bounds', 'PERSISTENCE_SPAN', 'PAPER', 'DISCRETE',
            # loaded on first use
            'LmiProgram', 'SosProgram', 'certify_discrete', 'DiscreteResult', 'DiscretePoint',
            'load_or_certify_discrete', 'constant_interval_limit', 'inputs_for',

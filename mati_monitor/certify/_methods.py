@@ -15,7 +15,14 @@ from enum import StrEnum
 
 from mati_monitor.errors import ModelError, finite_number, shown
 
-__all__ = ['CertifyMethod', 'certify_inputs', 'discrete_support', 'with_certify_inputs']
+__all__ = ['CertifyMethod', 'certify_inputs', 'discrete_support', 'with_certify_inputs',
+           'DEFAULT_MAX_TRIALS']
+
+#: ``certify.max_trials`` default: bisection trials per point of the discrete search after its
+#: ladder, a limit of work, not of seconds (the same model gives the same certificate on any
+#: machine). From the widest bracket of the ladder (0.1 .. 0.25 of the limit) eight halvings
+#: reach the search's 1 % tolerance.
+DEFAULT_MAX_TRIALS = 12
 
 
 class CertifyMethod(StrEnum):
@@ -27,8 +34,8 @@ class CertifyMethod(StrEnum):
 
 
 def certify_inputs(certify: dict, where: str) -> tuple[CertifyMethod, float | None,
-                                                        tuple[float, ...]]:
-    """Parse ``certify.method``, ``h_min`` and ``mad`` of a model file (one-line errors)."""
+                                                        tuple[float, ...], int]:
+    """Parse ``certify.method``, ``h_min``, ``mad`` and ``max_trials`` (one-line errors)."""
     method = certify.get('method', 'best')
     try:
         method = CertifyMethod(method)
@@ -53,7 +60,11 @@ def certify_inputs(certify: dict, where: str) -> tuple[CertifyMethod, float | No
         mads.append(number)
     if not mads or len(set(mads)) != len(mads):
         raise ModelError(f'{where}: certify.mad must list distinct delays, found {shown(raw)}')
-    return method, h_min, tuple(mads)
+    trials = certify.get('max_trials', DEFAULT_MAX_TRIALS)
+    if isinstance(trials, bool) or not isinstance(trials, int) or not 0 <= trials <= 1000:
+        raise ModelError(f'{where}: certify.max_trials must be an integer 0..1000 (bisection '
+                         f'trials of the discrete search), found {shown(trials)}')
+    return method, h_min, tuple(mads), trials
 
 
 def discrete_support(model) -> str | None:
@@ -74,8 +85,10 @@ def discrete_support(model) -> str | None:
 
 def with_certify_inputs(model, method: 'CertifyMethod | str | None' = None,
                         h_min_s: float | None = None,
-                        mad_s: 'tuple[float, ...] | None' = None):
-    """The model with other ``certify.method``/``h_min``/``mad`` (the CLI's overrides), checked.
+                        mad_s: 'tuple[float, ...] | None' = None,
+                        max_trials: int | None = None):
+    """The model with other ``certify.method``/``h_min``/``mad``/``max_trials`` (the CLI's
+    overrides), checked.
 
     Raises
     ------
@@ -97,5 +110,6 @@ def with_certify_inputs(model, method: 'CertifyMethod | str | None' = None,
         if reason is not None or model.protocol.name == 'RR' and len(model.nodes) > 1:
             raise ModelError(f'{where}: certify.mad > 0: delays are certified by the discrete '
                              'method for linear sampled-data loops only')
-    return replace(model, method=method, h_min_s=h_min_s, mad_s=mad_s)
+    max_trials = model.max_trials if max_trials is None else int(max_trials)
+    return replace(model, method=method, h_min_s=h_min_s, mad_s=mad_s, max_trials=max_trials)
 

@@ -42,7 +42,12 @@ from typing import Any
 
 import numpy as np
 
-from mati_monitor.certify._methods import CertifyMethod, certify_inputs, with_certify_inputs
+from mati_monitor.certify._methods import (
+    DEFAULT_MAX_TRIALS,
+    CertifyMethod,
+    certify_inputs,
+    with_certify_inputs,
+)
 from mati_monitor.certify._protocol import Protocol, is_sampled_data, make_protocol
 from mati_monitor.errors import ModelError, finite_number, mapping, shown
 from mati_monitor.yamlfile import read_yaml
@@ -126,6 +131,9 @@ class Model:
     mad_s : tuple of float
         ``certify.mad``: the maximum allowable delays of the discrete certificate, one MATI
         each (sampled data only for MAD > 0); default ``(0.0,)``.
+    max_trials : int
+        ``certify.max_trials``: bisection trials per point of the discrete search (its limit
+        of work, default 12).
     """
 
     name: str
@@ -141,6 +149,7 @@ class Model:
     method: CertifyMethod = CertifyMethod.BEST
     h_min_s: float | None = None
     mad_s: tuple[float, ...] = (0.0,)
+    max_trials: int = DEFAULT_MAX_TRIALS
 
     def record(self) -> dict:
         """The model content a certificate records: the loop's own record and the nodes."""
@@ -468,11 +477,11 @@ def parse_model(data: Any, source: str = 'model', default_name: str = 'model') -
     network = _mapping(data.get('network', {}), f'{where}: network',
                        {'networked', 'nodes', 'protocol'})
     certify = _mapping(data.get('certify', {}), f'{where}: certify',
-                       {'delta', 'method', 'h_min', 'mad'})
+                       {'delta', 'method', 'h_min', 'mad', 'max_trials'})
     if 'delta' not in certify:
         raise ModelError(f'{where}: certify.delta is missing (one value or a list)')
     deltas = _deltas(certify['delta'], where)
-    method, h_min, mads = certify_inputs(certify, where)
+    method, h_min, mads, trials = certify_inputs(certify, where)
     if 'protocol' not in network:
         raise ModelError(f'{where}: network.protocol is missing (TOD, RR, sampled-data or '
                          '{lambda, M_W, alpha_W})')
@@ -509,7 +518,7 @@ def parse_model(data: Any, source: str = 'model', default_name: str = 'model') -
     model = Model(name=name, kind=kind, loop=loop, nodes=nodes, protocol=protocol,
                   deltas=deltas, networked=networked, plant=plant_data, source=source,
                   digest=_model_digest(kind, loop, nodes, protocol))
-    return with_certify_inputs(model, method, h_min, mads)
+    return with_certify_inputs(model, method, h_min, mads, trials)
 
 
 def load_model(path: str | Path) -> Model:

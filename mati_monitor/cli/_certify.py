@@ -15,13 +15,9 @@ import math
 import sys
 from pathlib import Path
 
-from mati_monitor.certify import discrete_lines
+from mati_monitor.certify import DEFAULT_MAX_TRIALS, discrete_lines
 from mati_monitor.errors import EXIT_OK, EXIT_USAGE
 from mati_monitor.units import format_down, format_up
-
-#: Repeated here (not imported) so that ``mati --help`` does not load scipy;
-#: test_discrete_integration checks it equals certify.SEARCH_MAX_TRIALS.
-DEFAULT_MAX_TRIALS = 12
 
 __all__ = ['add_arguments', 'run', 'format_table', 'positive_float', 'nonnegative_float',
            'step_float', 'format_down', 'format_up']
@@ -109,11 +105,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='maximum allowable delay(s) of the discrete certificate, one MATI '
                              "each (sampled data; default: the model's certify.mad, else 0)")
     parser.add_argument('--max-trials', type=nonnegative_int, metavar='N',
-                        default=DEFAULT_MAX_TRIALS,
                         help='bisection trials per MAD after which the discrete search reports '
-                             'the largest value proven so far (default '
-                             f'{DEFAULT_MAX_TRIALS}; a limit of work, not of seconds: the same '
-                             'model gives the same certificate on any machine)')
+                             "the largest value proven so far (default: the model's "
+                             f'certify.max_trials, else {DEFAULT_MAX_TRIALS}; a limit of work, '
+                             'not of seconds: the same model gives the same certificate on any '
+                             'machine)')
     parser.add_argument('--time-budget', action=_Removed, nargs='?', help=argparse.SUPPRESS)
 
 
@@ -215,7 +211,6 @@ def run(args: argparse.Namespace) -> int:
     from mati_monitor.certify import (
         DEFAULT_MAX_SOLVES,
         best_point,
-        inputs_for,
         load_model,
         load_or_certify,
         load_or_certify_discrete,
@@ -227,7 +222,8 @@ def run(args: argparse.Namespace) -> int:
     from mati_monitor.plots import check_plot_path, plot_certify
 
     model = with_certify_inputs(load_model(args.model), args.method, args.h_min,
-                                None if args.mad is None else tuple(args.mad))
+                                None if args.mad is None else tuple(args.mad),
+                                args.max_trials)
     use_paper, use_discrete = wanted(model.method)
     if args.plot:
         if not use_paper:
@@ -238,7 +234,7 @@ def run(args: argparse.Namespace) -> int:
     discrete, discrete_origin = None, None
     if use_discrete:
         discrete, discrete_origin = load_or_certify_discrete(
-            model, inputs_for(model, max_trials=args.max_trials), use_cache=not args.no_cache)
+            model, use_cache=not args.no_cache)
         if discrete is None:
             discrete_origin = None  # the method does not apply (best keeps the paper's)
         if not use_paper and best_point(discrete) is None:

@@ -49,6 +49,7 @@ import numpy as np
 from scipy.linalg import expm
 
 from mati_monitor.certify._exact import power_of_two_near
+from mati_monitor.certify._methods import DEFAULT_MAX_TRIALS
 from mati_monitor.certify._model import Model
 from mati_monitor.certify._point import Verified
 from mati_monitor.certify.discrete._expm_bounds import single_blas_thread
@@ -67,10 +68,9 @@ H_MIN_FRACTION = 1.0 / 64.0
 #: The bisection on h_max stops when the gap between proven and unproven is below this
 #: fraction of the proven value (the reported MATI is the proven end, never the other).
 SEARCH_REL_TOL = 1e-2
-#: Bisection trials per point after the ladder: a limit of work, not of seconds, so that the
-#: same model gives the same certificate on any machine, idle or loaded. From the widest
-#: bracket of the ladder (0.1 .. 0.25 of the limit) eight halvings reach SEARCH_REL_TOL.
-SEARCH_MAX_TRIALS = 12
+#: Bisection trials per point after the ladder (``certify.max_trials``'s default): a limit of
+#: work, not of seconds, so that the same model gives the same certificate on any machine.
+SEARCH_MAX_TRIALS = DEFAULT_MAX_TRIALS
 #: First trial as a fraction of the search's upper bound (the limit); then this ladder down.
 SEARCH_LADDER = (0.98, 0.95, 0.9, 0.75, 0.5, 0.25, 0.1)
 #: Scan of the constant-interval limit: step in the program's time unit, and its range.

@@ -67,15 +67,16 @@ class DiscreteInputs:
                 'max_trials': self.max_trials}
 
 
-def inputs_for(model: Model, rr_order=None,
-               max_trials: int = SEARCH_MAX_TRIALS) -> DiscreteInputs:
-    """The discrete inputs of a model's ``certify`` section (and a loop's ``rr_order``)."""
+def inputs_for(model: Model, rr_order=None, max_trials: int | None = None) -> DiscreteInputs:
+    """The discrete inputs of a model's ``certify`` section (and a loop's ``rr_order``);
+    ``max_trials`` overrides the model's ``certify.max_trials``."""
     order = None
     if model.protocol.name == 'RR' and len(model.nodes) > 1 and rr_order is not None:
         order = tuple(int(n) for n in rr_order)
         if order == tuple(range(len(model.nodes))):
             order = None    # the default order: one cache entry
-    return DiscreteInputs(model.h_min_s, tuple(model.mad_s), order, max_trials)
+    trials = model.max_trials if max_trials is None else max_trials
+    return DiscreteInputs(model.h_min_s, tuple(model.mad_s), order, trials)
 
 
 def discrete_cache_path(model: Model, inputs: DiscreteInputs,
