@@ -360,7 +360,7 @@ def test_bad_options_are_one_line_exit_2(tmp_path, capsys):
     bag = write_bag(tmp_path / 'a.mcap', [REGULAR] * 5)
     with pytest.raises(SystemExit) as stop:
         main(['fleet', str(bag), '--config', str(config), '--jobs', '0'])
-    assert stop.value.code == 2 and 'expected at least 1' in capsys.readouterr().err
+    assert stop.value.code == 2 and 'expected an integer >= 1' in capsys.readouterr().err
     for extra, message in ((['--address', 'auto'], '--address is for --engine ray'),
                            (['--json', str(tmp_path)], 'is a directory'),
                            (['--report', str(bag)], 'is not a directory')):

@@ -29,7 +29,7 @@ from mati_monitor.errors import (
     UnsupportedBagError,
 )
 
-__all__ = ['RawMessage', 'TopicInfo', 'Arrivals', 'Bag']
+__all__ = ['RawMessage', 'TopicInfo', 'Arrivals', 'TopicTable', 'Bag']
 
 
 
@@ -143,7 +143,40 @@ class Arrivals:
         return int(self.topic_index.size)
 
 
-class Bag:
+class TopicTable:
+    """The topics of an open bag (``path`` and ``_topics``: topic name -> :class:`TopicInfo`),
+    as every reader presents them (:class:`Bag`, and the rosbags reader of the other
+    formats)."""
+
+    path: Path
+    _topics: dict[str, TopicInfo]
+
+    @property
+    def topics(self) -> dict[str, str]:
+        """Topic name to ``pkg/msg/Type``."""
+        return {name: info.msg_type for name, info in self._topics.items()}
+
+    def topic_info(self, topic: str) -> TopicInfo:
+        """Return what the bag knows about one topic."""
+        try:
+            return self._topics[topic]
+        except KeyError:
+            raise TopicNotFoundError(f'{self.path}: no topic {topic}') from None
+
+    def _selection(self, topics: Iterable[str] | None) -> list[str]:
+        if topics is None:
+            return list(self._topics)
+        if isinstance(topics, str):
+            topics = [topics]
+        selected = list(dict.fromkeys(topics))
+        missing = [name for name in selected if name not in self._topics]
+        if missing:
+            raise TopicNotFoundError(f'{self.path}: no topic {", ".join(missing)} '
+                                     f'(has {", ".join(sorted(self._topics)) or "none"})')
+        return selected
+
+
+class Bag(TopicTable):
     """A read-only MCAP bag: one file or the files of a rosbag2 directory.
 
     Use :func:`open_bag`; close with :meth:`close` or a ``with`` block.
@@ -201,30 +234,6 @@ class Bag:
         return {name: TopicInfo(info.name, info.msg_type, info.message_encoding,
                                 info.definition, info.metadata, counts[name])
                 for name, info in topics.items()}
-
-    @property
-    def topics(self) -> dict[str, str]:
-        """Topic name to ``pkg/msg/Type``."""
-        return {name: info.msg_type for name, info in self._topics.items()}
-
-    def topic_info(self, topic: str) -> TopicInfo:
-        """Return what the bag knows about one topic."""
-        try:
-            return self._topics[topic]
-        except KeyError:
-            raise TopicNotFoundError(f'{self.path}: no topic {topic}') from None
-
-    def _selection(self, topics: Iterable[str] | None) -> list[str]:
-        if topics is None:
-            return list(self._topics)
-        if isinstance(topics, str):
-            topics = [topics]
-        selected = list(dict.fromkeys(topics))
-        missing = [name for name in selected if name not in self._topics]
-        if missing:
-            raise TopicNotFoundError(f'{self.path}: no topic {", ".join(missing)} '
-                                     f'(has {", ".join(sorted(self._topics)) or "none"})')
-        return selected
 
     def _open(self) -> list[MappedFile]:
         if not self._files:

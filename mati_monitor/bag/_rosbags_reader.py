@@ -35,13 +35,12 @@ from typing import Any
 import numpy as np
 
 from mati_monitor.bag._cdr import header_stamps_at
-from mati_monitor.bag._reader import Arrivals, RawMessage, TopicInfo
+from mati_monitor.bag._reader import Arrivals, RawMessage, TopicInfo, TopicTable
 from mati_monitor.errors import (
     BagError,
     BagNotFoundError,
     ConfigError,
     MalformedRecordError,
-    TopicNotFoundError,
     TruncatedBagError,
     UnreadableBagError,
     UnsupportedBagError,
@@ -214,7 +213,7 @@ def _reader_errors() -> tuple[type[BaseException], ...]:
             EOFError)
 
 
-class RosbagsBag:
+class RosbagsBag(TopicTable):
     """A read-only rosbag2 sqlite3 or ROS 1 bag, with the interface of :class:`Bag`.
 
     Use :func:`mati_monitor.bag.open_bag`, which picks this class by
@@ -305,30 +304,6 @@ class RosbagsBag:
         return {name: TopicInfo(info.name, info.msg_type, info.message_encoding,
                                 info.definition, {}, counts[name])
                 for name, info in topics.items()}
-
-    @property
-    def topics(self) -> dict[str, str]:
-        """Topic name to ``pkg/msg/Type``."""
-        return {name: info.msg_type for name, info in self._topics.items()}
-
-    def topic_info(self, topic: str) -> TopicInfo:
-        """Return what the bag knows about one topic."""
-        try:
-            return self._topics[topic]
-        except KeyError:
-            raise TopicNotFoundError(f'{self.path}: no topic {topic}') from None
-
-    def _selection(self, topics: Iterable[str] | None) -> list[str]:
-        if topics is None:
-            return list(self._topics)
-        if isinstance(topics, str):
-            topics = [topics]
-        selected = list(dict.fromkeys(topics))
-        missing = [name for name in selected if name not in self._topics]
-        if missing:
-            raise TopicNotFoundError(f'{self.path}: no topic {", ".join(missing)} '
-                                     f'(has {", ".join(sorted(self._topics)) or "none"})')
-        return selected
 
     def _open(self) -> list:
         if not self._readers:

@@ -16,6 +16,7 @@ import sys
 from pathlib import Path
 
 from mati_monitor.certify import DEFAULT_MAX_TRIALS, discrete_lines
+from mati_monitor.cli._types import integer_at_least, nonnegative_float, positive_float
 from mati_monitor.errors import EXIT_OK, EXIT_USAGE
 from mati_monitor.units import format_down, format_up
 
@@ -30,39 +31,6 @@ class _Removed(argparse.Action):
         parser.error(f'{option_string} was removed: the discrete search is limited by work, '
                      '--max-trials N, so that a model gives the same certificate on any '
                      'machine, idle or loaded')
-
-
-def nonnegative_int(text: str) -> int:
-    """An integer >= 0 (argparse type)."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f'expected an integer >= 0, found {text!r}') from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f'expected an integer >= 0, found {text!r}')
-    return value
-
-
-def positive_float(text: str) -> float:
-    """Argparse type: a finite number > 0."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f'expected a number, found {text!r}') from None
-    if not math.isfinite(value) or value <= 0.0:
-        raise argparse.ArgumentTypeError(f'expected a number > 0, found {text!r}')
-    return value
-
-
-def nonnegative_float(text: str) -> float:
-    """Argparse type: a finite number >= 0."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f'expected a number, found {text!r}') from None
-    if not math.isfinite(value) or value < 0.0:
-        raise argparse.ArgumentTypeError(f'expected a number >= 0, found {text!r}')
-    return value
 
 
 def step_float(text: str) -> float:
@@ -104,7 +72,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--mad', type=nonnegative_float, nargs='+', metavar='D',
                         help='maximum allowable delay(s) of the discrete certificate, one MATI '
                              "each (sampled data; default: the model's certify.mad, else 0)")
-    parser.add_argument('--max-trials', type=nonnegative_int, metavar='N',
+    parser.add_argument('--max-trials', type=integer_at_least(0), metavar='N',
                         help='bisection trials per MAD after which the discrete search reports '
                              "the largest value proven so far (default: the model's "
                              f'certify.max_trials, else {DEFAULT_MAX_TRIALS}; a limit of work, '

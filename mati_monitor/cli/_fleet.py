@@ -23,6 +23,7 @@ import time
 from pathlib import Path
 from typing import TextIO
 
+from mati_monitor.cli._types import integer_at_least
 from mati_monitor.errors import EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE, EXIT_VIOLATIONS
 
 __all__ = ['add_arguments', 'run', 'FleetProgress', 'EXIT_TERMINATED']
@@ -36,16 +37,6 @@ assumptions; every bag checked); 2 a bag could not be checked, or bad input; 130
 A local Ray instance (--engine ray without --address) starts with --jobs CPUs and stops at
 the end; --address auto or ray://host:port joins a running cluster, whose workers need
 mati_monitor installed and the bags at the same paths."""
-
-
-def _jobs(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f'expected an integer, found {text!r}') from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f'expected at least 1, found {text!r}')
-    return value
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -62,7 +53,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              'its own')
     parser.add_argument('--config', type=Path, required=True, metavar='LOOPS.yaml',
                         help='loop config (the one the node uses)')
-    parser.add_argument('--jobs', type=_jobs, metavar='N',
+    parser.add_argument('--jobs', type=integer_at_least(1), metavar='N',
                         help='parallel workers (default: the CPUs of this machine)')
     parser.add_argument('--engine', choices=[engine.value for engine in Engine],
                         default=Engine.LOCAL.value,
