@@ -204,9 +204,11 @@ def _table_rows(out):
                                   for p in _shipped_models()], ids=lambda p: p.stem)
 def test_printed_values_never_exceed_the_certified_ones(path, capsys):
     """Every MATI in the table <= its JSON value (gamma, L, h_min >=; improvement <=)."""
-    assert main(['certify', str(path)]) == 0
+    # The discrete search's ladder only (no bisection): the rounding claim holds for any value
+    # proven, and the batch reactor's full search would cost the suite a minute.
+    assert main(['certify', str(path), '--max-trials', '0']) == 0
     out = capsys.readouterr().out
-    assert main(['certify', str(path), '--json']) == 0    # from the cache, same numbers
+    assert main(['certify', str(path), '--max-trials', '0', '--json']) == 0  # the cache
     doc = json.loads(capsys.readouterr().out)
     rows, discrete_rows = _table_rows(out)
     assert len(rows) == len(doc['results'])
