@@ -20,7 +20,7 @@ from mati_monitor.errors import MatiError
 
 __all__ = [
     'MalformedMessageError', 'STAMP_BYTES', 'header_stamp_ns', 'header_stamps_ns',
-    'header_stamps_at', 'starts_with_header', 'has_header', 'gather_u64_le',
+    'header_stamps_at', 'starts_with_header', 'has_header', 'gather_u64_le', 'joined_buffers',
 ]
 
 #: Bytes a message needs for its stamp to be read: encapsulation (4), sec (4), nanosec (4).
@@ -173,14 +173,19 @@ def header_stamps_ns(buffers: Sequence[bytes]) -> tuple[np.ndarray, np.ndarray]:
     valid : numpy.ndarray of bool
         Whether :func:`header_stamp_ns` would have accepted the message.
     """
+    return header_stamps_at(*joined_buffers(buffers))
+
+
+def joined_buffers(buffers: Sequence[bytes]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Many messages as one byte array with each message's offset and length (the input of
+    :func:`header_stamps_at` and its ROS 1 twin)."""
     count = len(buffers)
-    if count == 0:
-        return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=bool)
     lengths = np.fromiter(map(len, buffers), dtype=np.int64, count=count)
     offsets = np.zeros(count, dtype=np.int64)
-    np.cumsum(lengths[:-1], out=offsets[1:])
+    if count:
+        np.cumsum(lengths[:-1], out=offsets[1:])
     joined = np.frombuffer(b''.join(buffers), dtype=np.uint8)
-    return header_stamps_at(joined, offsets, lengths)
+    return joined, offsets, lengths
 
 
 def starts_with_header(msg_type: str, field_types: Iterable[str]) -> bool:

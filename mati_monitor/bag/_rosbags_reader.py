@@ -34,7 +34,7 @@ from typing import Any
 
 import numpy as np
 
-from mati_monitor.bag._cdr import header_stamps_at
+from mati_monitor.bag._cdr import header_stamps_at, joined_buffers
 from mati_monitor.bag._reader import Arrivals, RawMessage, TopicInfo, TopicTable
 from mati_monitor.errors import (
     BagError,
@@ -442,13 +442,7 @@ class RosbagsBag(TopicTable):
                         np.ascontiguousarray(values, dtype=np.int64), tuple(bad))
 
     def _stamps(self, buffers: list[bytes]) -> tuple[np.ndarray, np.ndarray]:
-        count = len(buffers)
-        if count == 0:
-            return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=bool)
-        lengths = np.fromiter(map(len, buffers), dtype=np.int64, count=count)
-        offsets = np.zeros(count, dtype=np.int64)
-        np.cumsum(lengths[:-1], out=offsets[1:])
-        joined = np.frombuffer(b''.join(buffers), dtype=np.uint8)
+        joined, offsets, lengths = joined_buffers(buffers)
         if self.kind == ROS1:
             return ros1_header_stamps_at(joined, offsets, lengths)
         return header_stamps_at(joined, offsets, lengths)
