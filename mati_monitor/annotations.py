@@ -24,7 +24,6 @@ from mati_monitor.monitor import (
     DelayExceeded,
     OrderError,
     PersistenceError,
-    ShortInterval,
     Violation,
     WarnInterval,
 )
@@ -38,8 +37,7 @@ INTERVAL_TYPE = 'std_msgs/msg/Float64MultiArray'
 EVENTS_TYPE = 'diagnostic_msgs/msg/DiagnosticStatus'
 #: The ``event`` value of each event message, by event class.
 EVENT_KINDS = {Violation: 'violation', WarnInterval: 'near_miss', OrderError: 'order',
-               PersistenceError: 'persistence', DelayExceeded: 'delay',
-               ShortInterval: 'short'}
+               PersistenceError: 'persistence', DelayExceeded: 'delay'}
 _ERROR, _WARN = 2, 1
 
 

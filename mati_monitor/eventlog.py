@@ -10,7 +10,6 @@ from mati_monitor.monitor import (
     GapClosed,
     OrderError,
     PersistenceError,
-    ShortInterval,
     TimeReset,
     Violation,
 )
@@ -25,6 +24,19 @@ THROTTLED = frozenset({'order', 'persistence', 'delay', 'short'})
 def violation_line(loop: str, event: Violation, suppressed: int = 0) -> str:
     """The warning line of a MATI violation (``suppressed``: not logged since the last)."""
     more = f' ({suppressed} more since the last report)' if suppressed else ''
+    if event.kind == 'short':
+        return (f'MATI certificates left on loop {loop}: interval '
+                f'{seconds_down(event.interval_ns)} s < h_min {seconds_up(event.limit_ns)} s '
+                f'of every covering certificate on {event.channel} at '
+                f'{format_stamp(event.stamp_ns)}{more}')
+    if event.kind == 'merge':
+        return (f'MATI certificates left on loop {loop}: nodes sent together at '
+                f'{format_stamp(event.stamp_ns)} (no covering certificate covers merged '
+                f'transmissions){more}')
+    if event.kind == 'delay':
+        return (f'MATI certificates left on loop {loop}: delay {seconds_up(event.interval_ns)} '
+                f's > min(interval, MAD) {seconds_down(event.limit_ns)} s on {event.channel} '
+                f'at {format_stamp(event.stamp_ns)}{more}')
     what = 'silence' if event.kind == 'silence' else 'interval'
     between = (f'after {event.prev_channel}' if event.channel is None
                else f'between {event.prev_channel} and {event.channel}')
@@ -57,7 +69,4 @@ def event_line(loop: str, event) -> tuple[str, str, str] | None:
         limit = 'max_delay_s' if event.cause == 'max_delay' else 'the certified MAD'
         return ('warning', 'delay', f'loop {loop}: delay {seconds_up(event.delay_ns)} s > '
                 f'{limit} {seconds_down(event.limit_ns)} s on {event.channel}')
-    if isinstance(event, ShortInterval):
-        return ('warning', 'short', f'loop {loop}: interval {seconds_up(event.interval_ns)} s '
-                f'< h_min {seconds_down(event.h_min_ns)} s on {event.channel}')
     return None

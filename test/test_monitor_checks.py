@@ -2,7 +2,8 @@
 
 Bad stamps (future, stale, far ahead) against the receive clock, the silence deadline from
 ``min(stamp, receive time)``, the start-up wait, same-stamp messages as one transmission of
-the union of their nodes, persistence, delays, ``h_min`` and the counting of WARN events.
+the union of their nodes, persistence, delays and ``h_min`` against the certificate's
+hypotheses, and the counting of WARN events.
 Each scenario runs through ``observe`` (with deadline checks where a live node makes them)
 and through ``observe_many``.
 """
@@ -19,7 +20,6 @@ from mati_monitor.monitor import (
     MonitorSettings,
     OrderError,
     PersistenceError,
-    ShortInterval,
     TimeReset,
     Violation,
 )
@@ -166,26 +166,29 @@ def test_stamp_tolerance_setting():
 # ---------------------------------------------------------------- start-up (issue 13)
 
 @pytest.mark.parametrize('path', ['scalar', 'batch'])
-def test_stale_until_every_channel_delivered(path):
+def test_the_first_message_starts_the_loop_while_it_waits_for_the_others(path):
+    # Issue 18 item 4: a silence right after the first message is a violation, although
+    # /ch1 has not spoken yet; the loop is WARN "waiting" at least until it has.
     mon = _monitor(channels=2)
-    early = [(T0, 0, T0), (T0 + 335 * MS, 0, T0 + 335 * MS)]    # a spurious 0.335 s gap
-    if path == 'scalar':
-        assert _scalar(mon, early, check_every=STEP) == []
-    else:
-        assert _batch(mon, early) == []
-    status = mon.status(T0 + 400 * MS)
-    assert status.level is Level.STALE and not status.started
-    assert status.waiting_for == ('/ch1',) and status.violations == 0
-    assert status.transmissions == 0 and status.channels[0].messages == 2
-    assert 'waiting for a first message on /ch1' in status.message
+    early = [(T0, 0, T0), (T0 + 335 * MS, 0, T0 + 335 * MS)]    # a real 0.335 s gap
+    events = _scalar(mon, early, check_every=STEP) if path == 'scalar' else _batch(mon, early)
+    assert [e.kind for e in events if isinstance(e, Violation)] == \
+        (['silence'] if path == 'scalar' else ['interval'])
+    status = mon.status(T0 + 340 * MS)
+    assert status.level is Level.ERROR and not status.started
+    assert status.waiting_for == ('/ch1',) and status.violations == 1
+    assert status.transmissions == 2 and status.channels[0].messages == 2
+    quiet = _monitor(channels=2)
+    _scalar(quiet, [(T0, 0, T0), (T0 + STEP, 0, T0 + STEP)])
+    status = quiet.status(T0 + STEP)
+    assert status.level is Level.WARN and status.violations == 0
+    assert status.message == 'WARN: waiting for a first message on /ch1'
     start = T0 + 400 * MS
     rest = [(start + i * STEP, i % 2, start + i * STEP) for i in range(1, 11)]
     events = _scalar(mon, rest) if path == 'scalar' else _batch(mon, rest)
-    assert events[0].new is Level.OK and events[0].stamp_ns == start + STEP
     status = mon.status(rest[-1][0])
-    # Measuring starts at the message that completes the set.
-    assert status.started and status.waiting_for == () and status.transmissions == 10
-    assert status.violations == 0 and status.max_interval_ns == STEP
+    assert status.started and status.waiting_for == () and status.transmissions == 12
+    assert status.violations == 1 and status.max_interval_ns == 335 * MS
 
 
 def test_start_when_all_channels_off_measures_at_once():
@@ -257,29 +260,50 @@ def test_delays_are_measured_and_checked(path):
     found = [e for e in events if isinstance(e, DelayExceeded)]
     assert found == [
         DelayExceeded('loop', T0 + 2 * STEP, 5 * MS, 4 * MS, '/ch0', 'max_delay'),
-        DelayExceeded('loop', T0 + 4 * STEP, 7 * MS, 4 * MS, '/ch0', 'max_delay'),
-        DelayExceeded('loop', T0 + 4 * STEP, 7 * MS, 6 * MS, '/ch0', 'mad')]
+        DelayExceeded('loop', T0 + 4 * STEP, 7 * MS, 4 * MS, '/ch0', 'max_delay')]
+    # The MAD is a hypothesis of the (one) certificate: the delay 7 ms > min(10 ms, 6 ms)
+    # leaves it, judged when the transmission closes (the next one is used).
+    assert [e for e in events if isinstance(e, Violation)] == [
+        Violation('delay', 'loop', T0 + 4 * STEP, T0 + 4 * STEP, 7 * MS, MATI, '/ch0', None,
+                  6 * MS)]
     status = mon.status(T0 + 5 * STEP)
     assert status.last_delay_ns == 2 * MS and status.max_delay_ns == 7 * MS
     assert abs(status.p99_delay_ns - float(np.quantile(np.array(delays) * MS, 0.99))) \
         <= 0.01 * 7 * MS
     assert [c.max_delay_ns for c in status.channels] == [7 * MS, 3 * MS]
-    assert status.delay_warnings == 3 and status.warnings == 3
-    assert status.level is Level.WARN
-    assert status.message.startswith('WARN: delay 0.007 s > the certified MAD 0.006 s at ')
+    assert status.delay_warnings == 2 and status.warnings == 2
+    assert status.violations == 1 and status.delay_violations == 1
+    assert status.level is Level.ERROR
+    assert status.message.startswith('ERROR: delay 0.007 s > 0.006 s (min of interval and '
+                                     'MAD) at ')
 
 
 @pytest.mark.parametrize('path', ['scalar', 'batch'])
-def test_short_intervals_warn_but_one_stamp_on_two_channels_does_not(path):
+def test_a_delay_longer_than_its_interval_leaves_the_delay_certificate(path):
+    # d_k <= min(h_k, MAD) (NOTES 1.8): a MAD of 50 ms does not cover a 15 ms delay
+    # when the next transmission comes 10 ms later.
+    mon = _monitor(channels=1, mad_ns=50 * MS)
+    delays = [1, 15, 1, 1]
+    messages = [(T0 + i * STEP, 0, T0 + i * STEP + d * MS) for i, d in enumerate(delays)]
+    events = _scalar(mon, messages) if path == 'scalar' else _batch(mon, messages)
+    assert [e for e in events if isinstance(e, Violation)] == [
+        Violation('delay', 'loop', T0 + STEP, T0 + STEP, 15 * MS, MATI, '/ch0', None,
+                  10 * MS)]
+    assert mon.status(T0 + 3 * STEP).delay_violations == 1
+
+
+@pytest.mark.parametrize('path', ['scalar', 'batch'])
+def test_a_short_interval_leaves_the_certificate_but_one_stamp_on_two_channels_does_not(path):
     mon = _monitor(channels=2, h_min_ns=2 * MS, start_when_all_channels=False)
     messages = [(T0, 0, T0), (T0, 1, T0), (T0 + STEP, 0, T0 + STEP),
                 (T0 + STEP + MS, 1, T0 + STEP + MS), (T0 + 2 * STEP, 0, T0 + 2 * STEP)]
     events = _scalar(mon, messages) if path == 'scalar' else _batch(mon, messages)
-    assert [e for e in events if isinstance(e, ShortInterval)] == [
-        ShortInterval('loop', T0 + STEP + MS, T0 + STEP, MS, 2 * MS, '/ch1')]
+    assert [e for e in events if isinstance(e, Violation)] == [
+        Violation('short', 'loop', T0 + STEP + MS, T0 + STEP, MS, MATI, '/ch1', '/ch0',
+                  2 * MS)]
     status = mon.status(T0 + 2 * STEP)
-    assert status.short_intervals == 1 and status.warnings == 1
-    assert status.message.startswith('WARN: interval 0.001 s < h_min 0.002 s at ')
+    assert status.short_intervals == 1 and status.violations == 1 and status.warnings == 0
+    assert status.message.startswith('ERROR: interval 0.001 s < h_min 0.002 s at ')
 
 
 def test_warnings_count_every_warn_event_by_cause():
@@ -293,9 +317,10 @@ def test_warnings_count_every_warn_event_by_cause():
     mon.observe(stamps[-1] + STEP, 1, stamps[-1] + STEP + 6 * MS)   # slow
     status = mon.status(stamps[-1] + STEP)
     by_cause = (status.warn_intervals, status.order_errors, status.persistence_errors,
-                status.delay_warnings, status.short_intervals)
-    assert by_cause == (1, 1, 0, 1, 1)
+                status.delay_warnings)
+    assert by_cause == (1, 1, 0, 1)
     assert status.warnings == sum(by_cause)
+    assert status.short_intervals == 1 and status.violations == 1   # not a WARN event
 
 
 # ---------------------------------------------------------------- with a reorder window

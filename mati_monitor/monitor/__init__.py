@@ -30,18 +30,17 @@ from mati_monitor.monitor._events import (
     MonitorSnapshot,
     OrderError,
     PersistenceError,
-    ShortInterval,
     TimeReset,
     Violation,
     WarnInterval,
 )
 from mati_monitor.monitor._quantiles import QuantileSketch, SketchSnapshot
-from mati_monitor.monitor._settings import ChannelLike, ChannelSpec, MonitorSettings
+from mati_monitor.monitor._settings import ChannelLike, ChannelSpec, Hypotheses, MonitorSettings
 
 __all__ = [
-    'Level', 'MonitorSettings', 'ChannelSpec', 'ChannelLike',
+    'Level', 'MonitorSettings', 'Hypotheses', 'ChannelSpec', 'ChannelLike',
     'Violation', 'WarnInterval', 'GapClosed', 'TimeReset', 'OrderError',
-    'PersistenceError', 'DelayExceeded', 'ShortInterval', 'LevelChange', 'Event',
+    'PersistenceError', 'DelayExceeded', 'LevelChange', 'Event',
     'ChannelStatus', 'LoopStatus', 'LoopMonitor', 'MonitorSnapshot', 'ChannelSnapshot',
     'QuantileSketch', 'SketchSnapshot',
 ]

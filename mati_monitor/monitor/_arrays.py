@@ -18,7 +18,7 @@ from mati_monitor.monitor._events import LEVELS, LevelChange
 from mati_monitor.monitor._rules import out_of_order, persistence_broken, rr_turns
 
 __all__ = ['Released', 'released', 'op_events', 'candidate_events', 'level_changes',
-           'commit_transmissions', 'latch_ends', 'node_sets']
+           'commit_transmissions', 'latch_ends', 'node_sets', 'cover_cut']
 
 
 def node_sets(slot_of: list[int], open_mask: int, open_chans: list[int], chans: np.ndarray,
@@ -69,6 +69,48 @@ def node_sets(slot_of: list[int], open_mask: int, open_chans: list[int], chans: 
         sets, owners = sets[1:], owners[1:]
     masks[owners] = sets
     return masks, open_mask, open_chans, number
+
+
+def cover_cut(mon, sent_at: np.ndarray, sent: np.ndarray, shared_at: int | None) -> int | None:
+    """The first message of a block that may change the covering certificates, or None.
+
+    A vectorised block holds one covering set (:class:`~mati_monitor.monitor._parts.Cover`)
+    with its MATI and warning band; the caller ends the block before this message and
+    feeds it to ``observe``, which judges it. ``sent_at`` and ``sent`` are the message and
+    the stamp of each new transmission, ``shared_at`` the first message that joins a
+    transmission (None: none). A change needs an interval outside ``[lo, hi]``, a merge
+    when not every covering certificate covers merges, or the end of a reported gap
+    (a new segment); the test may stop a block early, never late.
+    """
+    cover = mon.intervals.cover
+    found = []
+    partial = cover.cur != cover.all  # a violation (a new segment) changes the set
+    if not cover.merges and (partial or cover.some_merge):
+        if shared_at is not None:
+            found.append(shared_at)
+        open_mask = mon.seq.tx_mask
+        if open_mask & (open_mask - 1) and sent.size:
+            found.append(int(sent_at[0]))  # it closes a merged transmission
+    if sent.size:
+        last = mon.seq.last
+        if mon.intervals.gap_pending and partial:
+            found.append(int(sent_at[0]))
+        before = np.empty(sent.size, dtype=np.int64)
+        before[0] = sent[0] if last is None else last
+        before[1:] = sent[:-1]
+        step = sent - before
+        if partial:
+            out = (step < cover.lo) | (step > cover.hi)
+        else:
+            # Outside every certificate (above the largest MATI, below the smallest h_min)
+            # is a violation that leaves the full set as it is.
+            out = ((step < cover.lo) & (step >= cover.floor)) | \
+                ((step > cover.hi) & (step <= cover.mati))
+        if last is None:
+            out[0] = False
+        if out.any():
+            found.append(int(sent_at[int(np.argmax(out))]))
+    return min(found) if found else None
 
 
 class Released:
@@ -187,9 +229,12 @@ def released(mon, op_stamp: np.ndarray, op_chan: np.ndarray, fresh: np.ndarray,
         before[1:] = sent[:-1]
     intervals = sent - before
     rel.first = first = 0 if last is not None else 1  # index of the first real interval
-    candidate = intervals >= mon.intervals.warn
-    if mon.intervals.h_min is not None:
-        candidate |= intervals < mon.intervals.h_min
+    # The block holds no change of the covering certificates (cover_cut): the candidates
+    # are near misses, violations (above the MATI, below every h_min) and closed gaps.
+    cover = mon.intervals.cover
+    candidate = intervals >= cover.warn
+    if cover.lo:
+        candidate |= intervals < cover.lo
     if first and total:
         candidate[0] = False
     rel.before, rel.intervals = before, intervals
@@ -245,11 +290,8 @@ def op_events(mon, rel: Released, op: int, out: list) -> list:
         prev = channels[int(rel.senders[own - 1]) if own else rel.last_ch]
         interval = int(rel.intervals[own])
         before = int(rel.before[own])
-        event = mon.intervals.classify(stamp, before, interval, chan.name, prev.name,
-                                     rel.closing is not None and bool(rel.closing[own]))
-        if event is not None:
-            out.append(event)
-        event = mon.intervals.short_event(stamp, before, interval, chan.name)
+        event = mon.intervals.judge(stamp, before, interval, chan.name, prev.name,
+                                    rel.closing is not None and bool(rel.closing[own]))
         if event is not None:
             out.append(event)
     return out

@@ -15,6 +15,7 @@ import numpy as np
 from mati_monitor.monitor._arrays import (
     candidate_events,
     commit_transmissions,
+    cover_cut,
     latch_ends,
     level_changes,
     released,
@@ -22,7 +23,7 @@ from mati_monitor.monitor._arrays import (
 from mati_monitor.monitor._events import LEVELS, Event
 from mati_monitor.monitor._parts import NO_EVENTS
 from mati_monitor.monitor._rules import jumps_back, level_code, silence_base, stamp_fault
-from mati_monitor.monitor._window import window_limit, window_release
+from mati_monitor.monitor._window import window_limit, window_ops, window_release
 
 __all__ = ['observe_many']
 
@@ -117,7 +118,9 @@ def observe_many(mon, stamps_ns: np.ndarray, channel_idx: np.ndarray, recv_ns: n
         raise IndexError(f'loop {mon.name!r}: channel index {high} out of range '
                          f'({len(mon.chans)} channels)')
     events: list = []
-    if len(mon.nodes) > _MAX_SLOTS:
+    if len(mon.nodes) > _MAX_SLOTS or mon.intervals.cover.delays:
+        # Delays judged against the certificates need each transmission's receive times,
+        # which the arrays do not carry: the per-message path (exact, slower).
         _observe_each(mon, stamps, chans, recv, events, used)
         return tuple(events) if events else NO_EVENTS
     stamps = stamps.astype(np.int64, copy=False)
@@ -179,27 +182,6 @@ def _count(mon, chans: np.ndarray, masks: tuple) -> None:
     mon.stamps.stale += sum(stale)
     mon.stamps.duplicates += sum(dups)
 
-def _wait_for_channels(mon, chans: np.ndarray, good: np.ndarray) -> int:
-    """Start-up: mark the channels with a first valid message; where measuring starts.
-
-    Returns the index of the message that completes the set (it starts measuring and
-    is processed as a transmission), or the block size if the set stays incomplete.
-    """
-    firsts = []
-    for number, chan in enumerate(mon.chans):
-        if chan.seen:
-            continue
-        hits = np.flatnonzero(good & (chans == number))
-        firsts.append((int(hits[0]) if hits.size else chans.size, chan))
-    begin = max(at for at, _ in firsts)
-    for at, chan in firsts:
-        if at < begin or (at == begin < chans.size):
-            chan.seen = True
-            mon.stamps.unseen -= 1
-    if begin < chans.size:
-        mon.stamps.started = True
-    return begin
-
 def _observe_block(mon, stamps: np.ndarray, chans: np.ndarray, recv: np.ndarray,
                    events: list, used: np.ndarray | None) -> tuple[int, bool]:
     """Vectorised :meth:`observe` of a block up to its first reset.
@@ -225,12 +207,8 @@ def _observe_block(mon, stamps: np.ndarray, chans: np.ndarray, recv: np.ndarray,
         good = nonzero
     all_good = bool(good.all())
     if not mon.stamps.started:
-        begin = _wait_for_channels(mon, chans, good)
-        if begin:
-            # Before the start only the counts change.
-            _count(mon, chans[:begin], (~nonzero[:begin], future[:begin] if faults else None,
-                                        stale[:begin] if faults else None, None))
-            return begin, False
+        # Until every channel has spoken the level is WARN at least: observe() runs.
+        return 0, True
     # Per channel, the running maximum of the earlier valid stamps: what
     # chan.last_stamp holds when each message arrives (it only ever grows).
     picked = None if all_good else np.flatnonzero(good)
@@ -288,6 +266,9 @@ def _observe_block(mon, stamps: np.ndarray, chans: np.ndarray, recv: np.ndarray,
     cut = int(np.argmax(reset)) if reset.any() else count
     if mon.buffer.window and cut:
         cut = window_limit(mon, recv, valid, cut)
+    ops = None
+    if cut:
+        cut, ops = _cover_limit(mon, stamps, chans, recv, valid, prior, cut)
     if not cut:
         return 0, True
     if cut < count:
@@ -343,7 +324,10 @@ def _observe_block(mon, stamps: np.ndarray, chans: np.ndarray, recv: np.ndarray,
         if not slow.any():
             slow = None
     if mon.buffer.window:
-        window_release(mon, stamps, chans, recv, valid, slow, delay, events)
+        if ops is None:
+            ops = window_ops(mon, stamps, chans, recv, valid)
+        if ops is not None:
+            window_release(mon, ops, stamps, chans, slow, delay, events)
         return cut, cut < count
     fresh = stamps > prior
     late = stamps < prior
@@ -357,6 +341,34 @@ def _observe_block(mon, stamps: np.ndarray, chans: np.ndarray, recv: np.ndarray,
         used[:cut] = fresh
     _release_block(mon, stamps, chans, recv, fresh, shared, slow, delay, events)
     return cut, cut < count
+
+def _cover_limit(mon, stamps: np.ndarray, chans: np.ndarray, recv: np.ndarray,
+                 valid: np.ndarray, prior: np.ndarray, cut: int) -> tuple[int, object]:
+    """``cut``, or the first message before it that may change the covering certificates.
+
+    With a reorder window, also the buffer's operations of the first ``cut`` messages
+    (None when the block is cut shorter: they are computed again for it).
+    """
+    ops = None
+    if mon.buffer.window:
+        ops = window_ops(mon, stamps[:cut], chans[:cut], recv[:cut], valid[:cut])
+        if ops is None:
+            return cut, None
+        sent_at = ops.at[ops.op_msg[ops.fresh]]
+        sent = ops.op_stamp[ops.fresh]
+        joins = np.flatnonzero(ops.shared)
+        shared_at = int(ops.at[ops.op_msg[joins[0]]]) if joins.size else None
+    else:
+        head, base = stamps[:cut], prior[:cut]
+        sent_at = np.flatnonzero((head > base) & valid[:cut])
+        sent = head[sent_at]
+        joins = np.flatnonzero((head == base) & valid[:cut])
+        shared_at = int(joins[0]) if joins.size else None
+    found = cover_cut(mon, sent_at, sent, shared_at)
+    if found is None or found >= cut:
+        return cut, ops
+    return found, None
+
 
 def _release_block(mon, stamps: np.ndarray, chans: np.ndarray, recv: np.ndarray,
                    fresh: np.ndarray, shared: np.ndarray, slow: np.ndarray | None,

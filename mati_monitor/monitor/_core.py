@@ -191,6 +191,7 @@ class LoopMonitor:
         """Start a new transmission sequence (after a time reset); the counts go on."""
         self.seq.restart()
         self.buffer.restart()
+        self.intervals.cover.restart()
         self.order.pos = None
         self.intervals.silence_for = None
         self.intervals.gap_pending.clear()
@@ -271,13 +272,12 @@ class LoopMonitor:
                 chan.stale_stamps += 1
                 stamps.stale += 1
             return NO_EVENTS
-        if not stamps.started:
-            if not chan.seen:
-                chan.seen = True
-                stamps.unseen -= 1
-            if stamps.unseen:
-                return NO_EVENTS
-            stamps.started = True
+        if not stamps.started and not chan.seen:
+            # The first message starts the loop; the others are awaited (WARN meanwhile).
+            chan.seen = True
+            stamps.unseen -= 1
+            if not stamps.unseen:
+                stamps.started = True
         chan_last = chan.last_stamp
         if stamp_ns == chan_last:
             chan.duplicates += 1
@@ -318,14 +318,14 @@ class LoopMonitor:
             if stamp_ns < last:
                 stamps.late += 1
             elif seq.tx_mask:
-                self._join(channel_index)
+                self._join(channel_index, recv_ns)
             return self._level_events(events) if events else NO_EVENTS
         if newest is None or stamp_ns > newest:
             seq.newest = newest = stamp_ns
             seq.newest_ch = channel_index
             seq.newest_base = silence_base(stamp_ns, recv_ns)
         if buffer.window:
-            heapq.heappush(buffer.heap, (stamp_ns, buffer.count, channel_index))
+            heapq.heappush(buffer.heap, (stamp_ns, buffer.count, channel_index, recv_ns))
             buffer.count += 1
             arrivals = buffer.arrivals
             arrivals.append((recv_ns + buffer.window, stamp_ns))
@@ -335,7 +335,7 @@ class LoopMonitor:
                     buffer.watermark = stamp
                 events = self._release_upto(buffer.watermark, events)
         else:
-            events = self._release(stamp_ns, channel_index, events)
+            events = self._release(stamp_ns, channel_index, recv_ns, events)
         if seq.newest_base > seq.clock:
             seq.clock = seq.newest_base
         return self._level_events(events)
@@ -362,19 +362,25 @@ class LoopMonitor:
             gap = NEVER  # after a time reset, before the next stamp: only the latches count
         else:
             gap = now_ns - base
-        latches, intervals = self.latches, self.intervals
-        return LEVELS[level_code(gap, now_ns, latches.error_until, latches.warn_until,
-                                 intervals.mati, intervals.warn)]
+        latches, cover = self.latches, self.intervals.cover
+        code = level_code(gap, now_ns, latches.error_until, latches.warn_until, cover.mati,
+                          cover.warn)
+        if not code and not self.stamps.started:
+            return Level.WARN  # a channel has not spoken yet: its node's hypotheses unseen
+        return LEVELS[code]
 
-    def _join(self, channel_index: int) -> None:
+    def _join(self, channel_index: int, recv_ns: int) -> None:
         """A message with the open transmission's stamp: its node joins the transmission."""
         seq = self.seq
         seq.tx_mask |= 1 << self.chans[channel_index].slot
         seq.tx_chans.append(channel_index)
+        if recv_ns > seq.tx_recv:
+            seq.tx_recv = recv_ns
 
-    def _release(self, stamp_ns: int, channel_index: int, events: list | None) -> list | None:
+    def _release(self, stamp_ns: int, channel_index: int, recv_ns: int,
+                 events: list | None) -> list | None:
         """Use one transmission of the merged sequence (stamps arrive here increasing)."""
-        events = self._close(events)
+        events = self._close(events, stamp_ns)
         seq = self.seq
         last = seq.last
         seq.transmissions += 1
@@ -384,6 +390,7 @@ class LoopMonitor:
         chan = self.chans[channel_index]
         seq.tx_mask = 1 << chan.slot
         seq.tx_chans = [channel_index]
+        seq.tx_recv = recv_ns
         if self.persistence.since is None:
             self.persistence.since = [0] * len(self.nodes)
         if last is None:
@@ -396,14 +403,13 @@ class LoopMonitor:
         closes_gap = bool(pending) and pending[0] == last
         if closes_gap:
             pending.popleft()
-        if closes_gap or interval >= intervals.warn:  # else classify() returns None
-            event = intervals.classify(stamp_ns, last, interval, chan.name,
-                                       self.chans[prev_index].name, closes_gap)
+        cover = intervals.cover
+        # Else judge() returns None: inside every covering certificate, below the warn band.
+        if closes_gap or interval >= cover.warn or interval < cover.lo or interval > cover.hi:
+            event = intervals.judge(stamp_ns, last, interval, chan.name,
+                                    self.chans[prev_index].name, closes_gap)
             if event is not None:
                 events = append_event(events, event)
-        if intervals.h_min is not None and interval < intervals.h_min:
-            events = append_event(events, intervals.short_event(stamp_ns, last, interval,
-                                                                chan.name))
         return events
 
     # ------------------------------------------------------------------ reorder buffer
@@ -424,13 +430,13 @@ class LoopMonitor:
     def _release_upto(self, mark: int, events: list | None) -> list | None:
         heap = self.buffer.heap
         while heap and heap[0][0] <= mark:
-            stamp, _, index = heapq.heappop(heap)
+            stamp, _, index, recv = heapq.heappop(heap)
             if self.seq.last is not None and stamp <= self.seq.last:
                 # Same stamp from another channel, buffered together: one transmission.
                 if stamp == self.seq.last and self.seq.tx_mask:
-                    self._join(index)
+                    self._join(index, recv)
                 continue
-            events = self._release(stamp, index, events)
+            events = self._release(stamp, index, recv, events)
         return events
 
     def _release_all(self, events: list | None) -> list | None:
@@ -443,7 +449,7 @@ class LoopMonitor:
 
     def _reset(self, stamp_ns: int, channel_index: int) -> list:
         """The clock jumped back to ``stamp_ns``: close the old sequence, start a new one."""
-        events = self._close(self._release_all(None)) or []
+        events = self._close(self._release_all(None), None) or []
         old_newest = self.seq.newest
         events.append(TimeReset(self.name, stamp_ns, old_newest, old_newest - stamp_ns,
                                 self.chans[channel_index].name))
@@ -462,11 +468,13 @@ class LoopMonitor:
         self._restart()
         return events
 
-    def _close(self, events: list | None) -> list | None:
-        """Close the open transmission: its round-robin order and the persistence counts.
+    def _close(self, events: list | None, next_ns: int | None) -> list | None:
+        """Close the open transmission: merges, delays, round-robin order, persistence.
 
         Messages with its stamp may join a transmission until the next one is used, so its
-        node set is final only now (the next transmission, a time reset or ``flush``).
+        node set is final only now (the next transmission, stamped ``next_ns``, a time reset
+        or ``flush``: None). Its delay ``d_k`` (latest receive time minus stamp) is judged
+        against ``min(h_k, MAD)``, ``h_k`` the interval to ``next_ns``.
         """
         seq = self.seq
         nodes = seq.tx_mask
@@ -474,6 +482,17 @@ class LoopMonitor:
             return events
         stamp, chans = seq.last, seq.tx_chans
         seq.tx_mask = 0
+        intervals = self.intervals
+        if nodes & (nodes - 1) and not intervals.cover.merges:
+            event = intervals.merged(stamp, stamp, self.chans[chans[0]].name)
+            if event is not None:
+                events = append_event(events, event)
+        if intervals.cover.delays:
+            event = intervals.delayed(stamp, stamp, seq.tx_recv - stamp,
+                                      None if next_ns is None else next_ns - stamp,
+                                      self.chans[chans[-1]].name)
+            if event is not None:
+                events = append_event(events, event)
         if self.order.rr is not None:
             events = self.order.check(stamp, nodes, chans, self.chans, events)
         return self.persistence.close(stamp, nodes, self.chans[chans[0]].name, events)
@@ -557,7 +576,7 @@ class LoopMonitor:
         -------
         tuple of Event
         """
-        events = self._level_events(self._close(self._release_all(None)))
+        events = self._level_events(self._close(self._release_all(None), None))
         if now_ns is not None:
             events = events + self.check_deadline(now_ns)
         return events

@@ -12,7 +12,7 @@ from mati_monitor.monitor._quantiles import SketchSnapshot
 from mati_monitor.units import seconds
 
 __all__ = ['Level', 'Violation', 'WarnInterval', 'GapClosed', 'TimeReset', 'OrderError',
-           'PersistenceError', 'DelayExceeded', 'ShortInterval', 'LevelChange', 'Event',
+           'PersistenceError', 'DelayExceeded', 'LevelChange', 'Event',
            'ChannelStatus', 'LoopStatus', 'ChannelSnapshot', 'MonitorSnapshot', 'LEVELS',
            'WarnEvent']
 
@@ -42,33 +42,41 @@ class _Ratio:
 
 @dataclass(frozen=True, slots=True)
 class Violation(_Ratio):
-    """The MATI was exceeded: one per gap.
+    """A transmission left every certificate that covered the segment (NOTES 1.8).
 
     Attributes
     ----------
-    kind : {'interval', 'silence'}
-        ``'interval'``: found when the transmission that ended the gap was used;
-        ``'silence'``: found by the clock in
-        :meth:`~mati_monitor.monitor.LoopMonitor.check_deadline` while the gap was still open
-        (its end then yields a :class:`GapClosed`, not a second violation).
+    kind : {'interval', 'silence', 'short', 'merge', 'delay'}
+        ``'interval'``: an interval above the MATI of every covering certificate, found when
+        the transmission that ended the gap was used; ``'silence'``: the same found by the
+        clock in :meth:`~mati_monitor.monitor.LoopMonitor.check_deadline` while the gap was
+        still open (its end then yields a :class:`GapClosed`, not a second violation);
+        ``'short'``: an interval below the ``h_min`` of every covering certificate that
+        reaches it; ``'merge'``: a transmission of several nodes at once that no covering
+        certificate covers; ``'delay'``: a delay above ``min(h_k, MAD)`` of every covering
+        certificate (``interval_ns`` is then the delay).
     loop : str
         Name of the loop.
     stamp_ns : int
         The stamp that closed the gap, or for a silence the deadline ``prev_stamp_ns +
-        mati_ns``.
+        mati_ns``; for ``'merge'`` and ``'delay'`` the stamp of the transmission concerned.
     prev_stamp_ns : int
-        The last transmission before the gap.
+        The transmission before it (for ``'merge'`` and ``'delay'``: ``stamp_ns`` again).
     interval_ns : int
-        The interval; for a silence, how long it had lasted when found (> ``mati_ns``).
+        The interval (0 for ``'merge'``; the delay for ``'delay'``); for a silence, how
+        long it had lasted when found (> ``mati_ns``).
     mati_ns : int
-        The MATI checked against.
+        The MATI checked against (the largest of the covering certificates).
     channel : str or None
         Channel of ``stamp_ns`` (None for a silence).
     prev_channel : str or None
         Channel of ``prev_stamp_ns``.
+    limit_ns : int or None
+        The bound that was broken when it is not the MATI: the smallest ``h_min`` of the
+        covering certificates (``'short'``), the largest delay they allow (``'delay'``).
     """
 
-    kind: Literal['interval', 'silence']
+    kind: Literal['interval', 'silence', 'short', 'merge', 'delay']
     loop: str
     stamp_ns: int
     prev_stamp_ns: int
@@ -76,6 +84,7 @@ class Violation(_Ratio):
     mati_ns: int
     channel: str | None
     prev_channel: str | None
+    limit_ns: int | None = None
 
     def as_dict(self) -> dict[str, object]:
         """Return the facts as a flat mapping, with ``interval_s`` and ``mati_s`` added.
@@ -87,7 +96,8 @@ class Violation(_Ratio):
                 'prev_stamp_ns': self.prev_stamp_ns, 'interval_ns': self.interval_ns,
                 'interval_s': seconds(self.interval_ns), 'mati_ns': self.mati_ns,
                 'mati_s': seconds(self.mati_ns), 'channel': self.channel,
-                'prev_channel': self.prev_channel}
+                'prev_channel': self.prev_channel, 'limit_ns': self.limit_ns,
+                'limit_s': None if self.limit_ns is None else seconds(self.limit_ns)}
 
 
 @dataclass(frozen=True, slots=True)
@@ -176,20 +186,8 @@ class DelayExceeded:
     cause: Literal['max_delay', 'mad']
 
 
-@dataclass(frozen=True, slots=True)
-class ShortInterval:
-    """An interval below the certificate's minimum interval ``h_min_ns``; latched as ``WARN``."""
-
-    loop: str
-    stamp_ns: int
-    prev_stamp_ns: int
-    interval_ns: int
-    h_min_ns: int
-    channel: str
-
-
 #: The WARN events that set the warn latch (``last_warn``).
-WarnEvent = WarnInterval | OrderError | PersistenceError | DelayExceeded | ShortInterval
+WarnEvent = WarnInterval | OrderError | PersistenceError | DelayExceeded
 
 
 @dataclass(frozen=True, slots=True)
@@ -203,7 +201,7 @@ class LevelChange:
 
 
 Event = (Violation | WarnInterval | GapClosed | TimeReset | OrderError | PersistenceError
-         | DelayExceeded | ShortInterval | LevelChange)
+         | DelayExceeded | LevelChange)
 
 
 @dataclass(frozen=True)
@@ -245,9 +243,16 @@ class LoopStatus:
     the stamps).
 
     ``warnings`` counts every WARN event: ``warn_intervals`` (near misses) + ``order_errors``
-    + ``persistence_errors`` + ``delay_warnings`` + ``short_intervals``. ``future_stamps`` /
-    ``stale_stamps`` count rejected stamps (not WARN events). ``started`` is False while
-    ``start_when_all_channels`` waits for the channels in ``waiting_for``. ``observed_n`` is
+    + ``persistence_errors`` + ``delay_warnings``. ``violations`` counts every transmission
+    that left every covering certificate (NOTES 1.8) and every silence; of them
+    ``short_intervals`` were below every covering h_min, ``merge_violations`` merged
+    transmissions no covering certificate covers, ``delay_violations`` delays above
+    ``min(h_k, MAD)`` of every covering certificate. ``covered_by`` names the certificates
+    that cover the current segment, best first; ``mati_ns`` is the largest MATI among them.
+    ``future_stamps`` / ``stale_stamps`` count rejected stamps (not WARN events).
+    ``started`` is False until every channel has delivered a first message (those in
+    ``waiting_for``; the loop is measured from the first message and is WARN at least
+    meanwhile). ``observed_n`` is
     1 + the most transmissions of other nodes between two of one node's (open runs
     included), None before every node has sent. Delays (receive time minus stamp, ns) are
     over the valid messages; ``p99_delay_ns`` is within 1 % (negative delays, a stamp
@@ -287,6 +292,9 @@ class LoopStatus:
     persistence_errors: int = 0
     delay_warnings: int = 0
     short_intervals: int = 0
+    merge_violations: int = 0
+    delay_violations: int = 0
+    covered_by: tuple[str, ...] = ()
     observed_n: int | None = None
     last_delay_ns: int | None = None
     max_delay_ns: int | None = None
@@ -352,8 +360,9 @@ class MonitorSnapshot:
         Stamps that began a reported silence whose closing transmission is still to come.
     rr_position : int or None
         Round-robin position of the last transmission.
-    buffered : tuple of (int, int, int)
-        The reorder buffer, ``(stamp, arrival number, channel)`` in stamp order.
+    buffered : tuple of (int, int, int, int)
+        The reorder buffer, ``(stamp, arrival number, channel, receive time)`` in stamp
+        order.
     arrivals : tuple of (int, int)
         ``(expiry on the receive clock, stamp)`` of the held arrivals, oldest first.
     watermark_ns : int
@@ -366,8 +375,10 @@ class MonitorSnapshot:
     started : bool
         Measuring has started (``start_when_all_channels``).
     future_stamps, stale_stamps, warn_intervals, persistence_errors, delay_warnings, \
-short_intervals : int
+short_intervals, merge_violations, delay_violations : int
         Counts, as in :class:`LoopStatus`.
+    covering : int
+        Bit set of the covering certificates (``settings.certificates``).
     newest_base_ns : int or None
         ``min(stamp, receive time)`` of the newest stamp: the silence deadline is this plus
         the MATI.
@@ -409,7 +420,7 @@ short_intervals : int
     silence_reported_for_ns: int | None
     gaps_pending: tuple[int, ...]
     rr_position: int | None
-    buffered: tuple[tuple[int, int, int], ...]
+    buffered: tuple[tuple[int, int, int, int], ...]
     arrivals: tuple[tuple[int, int], ...]
     watermark_ns: int
     arrival_count: int
@@ -422,6 +433,9 @@ short_intervals : int
     persistence_errors: int
     delay_warnings: int
     short_intervals: int
+    merge_violations: int
+    delay_violations: int
+    covering: int
     newest_base_ns: int | None
     open_nodes: int
     open_channels: tuple[int, ...]

@@ -11,8 +11,10 @@ parts and call the same rule methods, so every rule is written once:
   clock and level, the open transmission and its nodes);
 - :class:`ReorderBuffer`: the arrivals held to merge stamps across channels;
 - :class:`Latches`: the ERROR and WARN latches and the WARN count every WARN rule feeds;
-- the rules, each with its counters: :class:`IntervalRule` (violations, near misses,
-  intervals below h_min, silences and the gaps they leave open, the interval statistics),
+- :class:`Cover`: the certificates that covered the current segment (NOTES 1.8);
+- the rules, each with its counters: :class:`IntervalRule` (intervals, merges and delays
+  against the covering certificates, near misses, silences and the gaps they leave open,
+  the interval statistics),
   :class:`OrderRule` (round robin), :class:`PersistenceRule` (persistent N and the observed
   persistence), :class:`DelayRule` (delays against ``max_delay_ns`` and the MAD, their
   statistics).
@@ -30,7 +32,6 @@ from mati_monitor.monitor._events import (
     Level,
     OrderError,
     PersistenceError,
-    ShortInterval,
     Violation,
     WarnInterval,
 )
@@ -38,7 +39,8 @@ from mati_monitor.monitor._quantiles import QuantileSketch
 from mati_monitor.monitor._rules import NEVER, latch, persistence_broken, rr_turns
 from mati_monitor.monitor._settings import ChannelState, MonitorSettings
 
-__all__ = ['Stamps', 'Sequence', 'ReorderBuffer', 'Latches', 'IntervalRule', 'OrderRule',
+__all__ = ['Stamps', 'Sequence', 'ReorderBuffer', 'Latches', 'Cover', 'IntervalRule',
+           'OrderRule',
            'PersistenceRule', 'DelayRule', 'append_event', 'DELAY_BUFFER', 'NO_EVENTS']
 
 #: Delays of the per-message path wait in a list of at most this many for their sketch.
@@ -74,7 +76,7 @@ class Sequence:
     """The merged transmission sequence of the loop, its clock and its level."""
 
     __slots__ = ('last', 'last_ch', 'newest', 'newest_ch', 'newest_base', 'clock', 'level',
-                 'tx_mask', 'tx_chans', 'transmissions')
+                 'tx_mask', 'tx_chans', 'tx_recv', 'transmissions')
 
     def __init__(self) -> None:
         self.transmissions = 0
@@ -88,6 +90,7 @@ class Sequence:
         self.newest = self.newest_ch = self.newest_base = None
         self.tx_mask = 0        # node set of the open transmission (0: none or closed)
         self.tx_chans = []      # the channels that carried it
+        self.tx_recv = 0        # its latest receive time (kept when delays are judged)
 
 
 class ReorderBuffer:
@@ -132,66 +135,201 @@ class Latches:
         self.error_until = latch(self.error_until, stamp_ns, self.hold)
 
 
-class IntervalRule:
-    """Intervals against the MATI, its warning band and the certificate's h_min; silences."""
+class Cover:
+    """The certificates whose hypotheses held over the current segment (NOTES 1.8).
 
-    __slots__ = ('name', 'latches', 'mati', 'warn', 'h_min', 'violations', 'warn_intervals',
-                 'short', 'silence_for', 'gap_pending', 'sketch', 'last')
+    ``cur`` is a bit set over ``settings.certificates`` (best first). Each transmission
+    keeps the certificates whose interval range, merges and delay bound it satisfies; when
+    none is left it is a violation and a new segment starts with all of them. Per set the
+    thresholds are precomputed: an interval in ``[lo, hi]`` (and a single-node
+    transmission when ``merges``) leaves the set unchanged, which is the hot path's test.
+    """
+
+    __slots__ = ('certs', 'all', 'cur', 'lo', 'hi', 'floor', 'merges', 'some_merge',
+                 'delays', 'mati', 'warn', 'ratio', '_info')
+
+    def __init__(self, settings: MonitorSettings) -> None:
+        self.certs = settings.certificates
+        self.ratio = settings.warn_ratio
+        self.all = (1 << len(self.certs)) - 1
+        self.delays = any(cert.mad_ns is not None for cert in self.certs)
+        self._info: dict = {}
+        self.set(self.all)
+
+    def set(self, mask: int) -> None:
+        """Make ``mask`` (non-zero) the covering set."""
+        info = self._info.get(mask)
+        if info is None:
+            chosen = [cert for bit, cert in enumerate(self.certs) if mask >> bit & 1]
+            mati = chosen[0].mati_ns  # sorted best first
+            info = (max(c.h_min_ns for c in chosen), min(c.mati_ns for c in chosen),
+                    min(c.h_min_ns for c in chosen), all(c.merges for c in chosen),
+                    any(c.merges for c in chosen), mati, round(self.ratio * mati))
+            self._info[mask] = info
+        self.cur = mask
+        (self.lo, self.hi, self.floor, self.merges, self.some_merge, self.mati,
+         self.warn) = info
+
+    def restart(self) -> None:
+        """A new segment: every certificate again."""
+        if self.cur != self.all:
+            self.set(self.all)
+
+    def for_interval(self, interval_ns: int) -> int:
+        """The covering certificates that hold for ``interval_ns``."""
+        keep, bit = 0, 0
+        for cert in self.certs:
+            if self.cur >> bit & 1 and cert.covers_interval(interval_ns):
+                keep |= 1 << bit
+            bit += 1
+        return keep
+
+    def for_merge(self) -> int:
+        """The covering certificates that cover a merged transmission."""
+        return sum(1 << bit for bit, cert in enumerate(self.certs)
+                   if self.cur >> bit & 1 and cert.merges)
+
+    def for_delay(self, delay_ns: int, next_ns: int | None) -> int:
+        """The covering certificates whose delay bound ``min(h_k, MAD)`` holds.
+
+        ``next_ns`` is the interval to the next transmission (None: none yet); a
+        certificate without a MAD does not constrain delays.
+        """
+        keep = 0
+        for bit, cert in enumerate(self.certs):
+            if not self.cur >> bit & 1:
+                continue
+            if cert.mad_ns is None or (delay_ns <= cert.mad_ns
+                                       and (next_ns is None or delay_ns <= next_ns)):
+                keep |= 1 << bit
+        return keep
+
+    def labels(self) -> tuple[str, ...]:
+        """The covering certificates' labels, best first."""
+        return tuple(cert.label for bit, cert in enumerate(self.certs) if self.cur >> bit & 1)
+
+    def smallest_h_min(self) -> int:
+        """The smallest ``h_min`` of the covering certificates (the bound a short interval
+        broke)."""
+        return min(cert.h_min_ns for bit, cert in enumerate(self.certs) if self.cur >> bit & 1)
+
+    def largest_mad(self) -> int:
+        """The largest delay bound of the covering certificates (0 when none has one)."""
+        return max((cert.mad_ns for bit, cert in enumerate(self.certs)
+                    if self.cur >> bit & 1 and cert.mad_ns is not None), default=0)
+
+
+class IntervalRule:
+    """Intervals, merges and delays against the covering certificates; near misses; silences.
+
+    ``mati`` and ``warn`` are those of the best covering certificate (:class:`Cover`).
+    """
+
+    __slots__ = ('name', 'latches', 'cover', 'violations', 'warn_intervals', 'short',
+                 'merges', 'delays', 'silence_for', 'gap_pending', 'sketch', 'last')
 
     def __init__(self, name: str, settings: MonitorSettings, latches: Latches) -> None:
         self.name = name
         self.latches = latches
-        self.mati = settings.mati_ns
-        self.warn = settings.warn_ns
-        self.h_min = settings.h_min_ns
-        self.violations = self.warn_intervals = self.short = 0
+        self.cover = Cover(settings)
+        self.violations = self.warn_intervals = self.short = self.merges = self.delays = 0
         self.silence_for = None   # the newest stamp whose silence was reported
         self.gap_pending = deque()  # stamps of reported silences not yet closed
         self.sketch = QuantileSketch()
         self.last = None          # the last interval
 
-    def classify(self, stamp_ns: int, prev_stamp_ns: int, interval_ns: int, channel: str,
-                 prev_channel: str, closes_gap: bool
-                 ) -> Violation | WarnInterval | GapClosed | None:
-        """Classify one interval; count and latch its event (None for a quiet interval)."""
-        if closes_gap:
-            # The end of a gap already reported as a silence: record it, do not count again.
-            event = GapClosed(self.name, stamp_ns, prev_stamp_ns, interval_ns, self.mati,
-                              channel, prev_channel)
-        elif interval_ns > self.mati:
-            self.violations += 1
-            event = Violation('interval', self.name, stamp_ns, prev_stamp_ns, interval_ns,
-                              self.mati, channel, prev_channel)
-        elif interval_ns >= self.warn:
-            self.warn_intervals += 1
-            event = WarnInterval(self.name, stamp_ns, prev_stamp_ns, interval_ns, self.mati,
-                                 self.warn, channel, prev_channel)
-            self.latches.warn(event, stamp_ns)
-            return event
-        else:
-            return None
+    @property
+    def mati(self) -> int:
+        """The MATI of the best covering certificate."""
+        return self.cover.mati
+
+    @property
+    def warn(self) -> int:
+        """Its warning threshold ``round(warn_ratio * mati)``."""
+        return self.cover.warn
+
+    def _violation(self, event: Violation, stamp_ns: int) -> Violation:
+        self.violations += 1
         self.latches.error(event, stamp_ns)
+        self.cover.restart()
         return event
 
-    def short_event(self, stamp_ns: int, prev_stamp_ns: int, interval_ns: int,
-                    channel: str) -> ShortInterval | None:
-        """An interval below ``h_min_ns``: count it and latch WARN (None otherwise)."""
-        h_min = self.h_min
-        if h_min is None or interval_ns >= h_min:
+    def judge(self, stamp_ns: int, prev_stamp_ns: int, interval_ns: int, channel: str,
+              prev_channel: str, closes_gap: bool
+              ) -> Violation | WarnInterval | GapClosed | None:
+        """Judge one interval against the covering certificates; count and latch its event.
+
+        A violation (above every covering MATI, or below the h_min of every covering
+        certificate that reaches it) starts a new segment; so does the end of a gap already
+        reported as a silence (recorded as :class:`GapClosed`, not counted again). Inside,
+        the certificates it leaves are dropped and an interval ``>= warn`` of the best one
+        left is a near miss. None for a quiet interval.
+        """
+        cover = self.cover
+        if closes_gap:
+            event = GapClosed(self.name, stamp_ns, prev_stamp_ns, interval_ns, cover.mati,
+                              channel, prev_channel)
+            self.latches.error(event, stamp_ns)
+            cover.restart()
+            return event
+        if not cover.lo <= interval_ns <= cover.hi:
+            keep = cover.for_interval(interval_ns)
+            if not keep:
+                if interval_ns > cover.mati:
+                    return self._violation(Violation(
+                        'interval', self.name, stamp_ns, prev_stamp_ns, interval_ns,
+                        cover.mati, channel, prev_channel), stamp_ns)
+                self.short += 1
+                return self._violation(Violation(
+                    'short', self.name, stamp_ns, prev_stamp_ns, interval_ns, cover.mati,
+                    channel, prev_channel, cover.smallest_h_min()), stamp_ns)
+            cover.set(keep)
+        if interval_ns < cover.warn:
             return None
-        self.short += 1
-        event = ShortInterval(self.name, stamp_ns, prev_stamp_ns, interval_ns, h_min, channel)
+        self.warn_intervals += 1
+        event = WarnInterval(self.name, stamp_ns, prev_stamp_ns, interval_ns, cover.mati,
+                             cover.warn, channel, prev_channel)
         self.latches.warn(event, stamp_ns)
         return event
 
+    def merged(self, stamp_ns: int, prev_stamp_ns: int, channel: str) -> Violation | None:
+        """A closed transmission of several nodes (only called when ``not cover.merges``)."""
+        cover = self.cover
+        keep = cover.for_merge()
+        if keep:
+            cover.set(keep)
+            return None
+        self.merges += 1
+        return self._violation(Violation('merge', self.name, stamp_ns, prev_stamp_ns, 0,
+                                         cover.mati, channel, None), stamp_ns)
+
+    def delayed(self, stamp_ns: int, prev_stamp_ns: int, delay_ns: int, next_ns: int | None,
+                channel: str) -> Violation | None:
+        """A closed transmission's delay (its latest message's) against the certificates."""
+        cover = self.cover
+        keep = cover.for_delay(delay_ns, next_ns)
+        if keep == cover.cur:
+            return None
+        if keep:
+            cover.set(keep)
+            return None
+        self.delays += 1
+        limit = cover.largest_mad() if next_ns is None else min(cover.largest_mad(), next_ns)
+        return self._violation(Violation('delay', self.name, stamp_ns, prev_stamp_ns,
+                                         delay_ns, cover.mati, channel, None, limit), stamp_ns)
+
     def silence(self, newest_ns: int, base_ns: int, now_ns: int,
                 prev_channel: str) -> Violation:
-        """Report the silence after ``newest_ns`` (once per gap; counted, latched ERROR)."""
+        """Report the silence after ``newest_ns`` (once per gap; counted, latched ERROR).
+
+        The segment ends with the transmission that closes the gap (:meth:`judge`).
+        """
         self.silence_for = newest_ns
         self.gap_pending.append(newest_ns)
         self.violations += 1
-        event = Violation('silence', self.name, base_ns + self.mati, newest_ns,
-                          now_ns - base_ns, self.mati, None, prev_channel)
+        mati = self.cover.mati
+        event = Violation('silence', self.name, base_ns + mati, newest_ns,
+                          now_ns - base_ns, mati, None, prev_channel)
         self.latches.last_error = event
         return event
 
@@ -284,17 +422,16 @@ class PersistenceRule:
 
 
 class DelayRule:
-    """Delays (receive time minus stamp) against ``max_delay_ns`` and the MAD; statistics."""
+    """Delays (receive time minus stamp) against ``max_delay_ns``; their statistics."""
 
     __slots__ = ('name', 'latches', 'limits', 'warnings', 'sketch', 'buffer', 'last', 'max')
 
     def __init__(self, name: str, settings: MonitorSettings, latches: Latches) -> None:
         self.name = name
         self.latches = latches
-        self.limits = tuple(
-            (limit, cause) for limit, cause in ((settings.max_delay_ns, 'max_delay'),
-                                                (settings.mad_ns, 'mad'))
-            if limit is not None)
+        # The certificates' delay bounds are hypotheses (IntervalRule.delayed), not limits.
+        self.limits = () if settings.max_delay_ns is None else (
+            (settings.max_delay_ns, 'max_delay'),)
         self.warnings = 0
         self.sketch = QuantileSketch()
         self.buffer = []          # the per-message path's delays, added to the sketch in bulk

@@ -40,7 +40,9 @@ def status(mon, now_ns: int) -> LoopStatus:
         max_interval_ns=sketch.max, violations=mon.intervals.violations,
         zero_stamps=mon.stamps.zero, counts=_warn_counts(mon),
         rejected=(mon.stamps.future, mon.stamps.stale), waiting_for=waiting,
-        last_error=mon.latches.last_error, last_warn=mon.latches.last_warn)
+        last_error=mon.latches.last_error, last_warn=mon.latches.last_warn,
+        # The text names the covering certificate when there is a choice.
+        covered_by=mon.intervals.cover.labels() if mon.intervals.cover.all > 1 else ())
     return LoopStatus(
         name=mon.name, level=level, message=message,
         now_ns=now_ns, mati_ns=mon.intervals.mati, warn_ns=mon.intervals.warn,
@@ -56,7 +58,9 @@ def status(mon, now_ns: int) -> LoopStatus:
         future_stamps=mon.stamps.future, stale_stamps=mon.stamps.stale,
         warn_intervals=mon.intervals.warn_intervals, persistence_errors=mon.persistence.errors,
         delay_warnings=mon.delays.warnings, short_intervals=mon.intervals.short,
-        observed_n=observed_n, last_delay_ns=mon.delays.last,
+        merge_violations=mon.intervals.merges, delay_violations=mon.intervals.delays,
+        covered_by=mon.intervals.cover.labels(), observed_n=observed_n,
+        last_delay_ns=mon.delays.last,
         mati_observed_ns=mon.settings.mati_for_n(observed_n),
         max_delay_ns=mon.delays.max,
         p99_delay_ns=None if mon.delays.last is None
@@ -66,8 +70,7 @@ def _warn_counts(mon) -> dict[str, int]:
     """The WARN events by cause (their sum is ``warnings``)."""
     return {'warn_intervals': mon.intervals.warn_intervals, 'order_errors': mon.order.errors,
             'persistence_errors': mon.persistence.errors,
-            'delay_warnings': mon.delays.warnings,
-            'short_intervals': mon.intervals.short}
+            'delay_warnings': mon.delays.warnings}
 
 def snapshot(mon) -> MonitorSnapshot:
     """Return the complete state of the monitor (counts, statistics, latches, level).
@@ -103,7 +106,9 @@ def snapshot(mon) -> MonitorSnapshot:
         started=mon.stamps.started, future_stamps=mon.stamps.future, stale_stamps=mon.stamps.stale,
         warn_intervals=mon.intervals.warn_intervals, persistence_errors=mon.persistence.errors,
         delay_warnings=mon.delays.warnings, short_intervals=mon.intervals.short,
-        newest_base_ns=mon.seq.newest_base, open_nodes=mon.seq.tx_mask,
+        merge_violations=mon.intervals.merges, delay_violations=mon.intervals.delays,
+        covering=mon.intervals.cover.cur, newest_base_ns=mon.seq.newest_base,
+        open_nodes=mon.seq.tx_mask,
         open_channels=tuple(mon.seq.tx_chans) if mon.seq.tx_mask else (),
         since=None if mon.persistence.since is None else tuple(mon.persistence.since),
         max_run=mon.persistence.max_run, sent_nodes=mon.persistence.sent_nodes,

@@ -8,13 +8,63 @@ from mati_monitor.errors import ConfigError
 from mati_monitor.monitor._quantiles import QuantileSketch
 from mati_monitor.units import NS_PER_S
 
-__all__ = ['MonitorSettings', 'ChannelSpec', 'ChannelLike', 'ChannelState', 'is_int',
-           'make_channels']
+__all__ = ['MonitorSettings', 'Hypotheses', 'ChannelSpec', 'ChannelLike', 'ChannelState',
+           'is_int', 'make_channels']
 
 
 def is_int(value: object) -> bool:
     """True for an ``int`` that is not a ``bool``."""
     return isinstance(value, int) and not isinstance(value, bool)
+
+
+#: Most certificates one loop is judged against (their sets are bit masks).
+MAX_CERTIFICATES = 16
+
+
+@dataclass(frozen=True)
+class Hypotheses:
+    """What one verified certificate assumes of the transmission sequence (NOTES 1.8).
+
+    Every certificate of a loop shares the loop's protocol (its round-robin order or
+    persistence N is checked by the protocol rules); they differ in these.
+
+    Attributes
+    ----------
+    label : str
+        How the status names it, e.g. ``'discrete h_min=0.001 s tau=0.878 s'``.
+    mati_ns : int
+        The largest interval covered (a longer one leaves the certificate), > 0.
+    h_min_ns : int
+        The smallest interval covered, >= 0 (0: none).
+    merges : bool
+        Whether a transmission of several nodes at once (messages with one stamp) is covered.
+    mad_ns : int or None
+        The largest delay covered, with ``0 <= d_k <= min(h_k, mad_ns)`` (``h_k`` the interval
+        to the next transmission); None: delays are not a hypothesis of it (measured only).
+    """
+
+    label: str
+    mati_ns: int
+    h_min_ns: int = 0
+    merges: bool = True
+    mad_ns: int | None = None
+
+    def __post_init__(self) -> None:
+        if not is_int(self.mati_ns) or self.mati_ns <= 0:
+            raise ConfigError(f'certificate {self.label!r}: mati_ns must be an integer > 0, '
+                              f'found {self.mati_ns!r}')
+        if not is_int(self.h_min_ns) or not 0 <= self.h_min_ns <= self.mati_ns:
+            raise ConfigError(f'certificate {self.label!r}: h_min_ns must be an integer in '
+                              f'[0, mati_ns], found {self.h_min_ns!r}')
+        if self.mad_ns is not None and (not is_int(self.mad_ns) or self.mad_ns < 0):
+            raise ConfigError(f'certificate {self.label!r}: mad_ns must be an integer >= 0 '
+                              f'or None, found {self.mad_ns!r}')
+        if not isinstance(self.merges, bool):
+            raise ConfigError(f'certificate {self.label!r}: merges must be a bool')
+
+    def covers_interval(self, interval_ns: int) -> bool:
+        """``h_min_ns <= interval_ns <= mati_ns``."""
+        return self.h_min_ns <= interval_ns <= self.mati_ns
 
 
 @dataclass(frozen=True)
@@ -24,7 +74,8 @@ class MonitorSettings:
     Attributes
     ----------
     mati_ns : int
-        Certified MATI, > 0. An interval strictly greater is a violation.
+        Certified MATI, > 0: the largest of ``certificates``' (with one certificate, an
+        interval strictly greater is a violation).
     warn_ratio : float
         In (0, 1]: an interval ``>= round(warn_ratio * mati_ns)`` is a warning.
     error_hold_ns : int
@@ -58,11 +109,16 @@ class MonitorSettings:
         (:class:`~mati_monitor.monitor.DelayExceeded`, cause ``'max_delay'``), >= 0; None
         (default): delays are only reported.
     mad_ns : int or None
-        The maximum allowable delay of the certificate (discrete method with ``mad``): a
-        delay above it latches ``WARN`` (cause ``'mad'``), >= 0.
+        Without ``certificates``: the maximum allowable delay of the one certificate
+        (``d_k <= min(h_k, mad_ns)``), >= 0.
     h_min_ns : int or None
-        The minimum interval of the certificate (discrete method): a shorter interval
-        latches ``WARN`` (:class:`~mati_monitor.monitor.ShortInterval`), > 0.
+        Without ``certificates``: the minimum interval of the one certificate, > 0.
+    certificates : tuple of Hypotheses
+        Every verified certificate of the loop (default: one, from ``mati_ns``,
+        ``h_min_ns`` and ``mad_ns``). The monitor judges the sequence in segments: a
+        transmission is a violation when it leaves the hypotheses of every certificate that
+        covered the segment so far (then a new segment starts); see
+        :class:`~mati_monitor.monitor.LoopMonitor`. Sorted here, largest MATI first.
     graded_mati_ns : tuple of (int, int)
         ``(N, mati_ns)``, N ascending: the certified MATI of the loop under persistence N, to
         grade the persistence observed (``mati_observed_ns``; an observed n below the first
@@ -88,6 +144,7 @@ class MonitorSettings:
     mad_ns: int | None = None
     h_min_ns: int | None = None
     graded_mati_ns: tuple[tuple[int, int], ...] = ()
+    certificates: tuple[Hypotheses, ...] = ()
 
     def __post_init__(self) -> None:
         if not is_int(self.mati_ns) or self.mati_ns <= 0:
@@ -127,6 +184,19 @@ class MonitorSettings:
             if len(set(order)) != len(order):
                 raise ConfigError(f'monitor rr_order lists a node twice: {order!r}')
             object.__setattr__(self, 'rr_order', order)
+        certs = tuple(self.certificates)
+        if not certs:
+            certs = (Hypotheses('mati', self.mati_ns, self.h_min_ns or 0, True, self.mad_ns),)
+        elif not all(isinstance(cert, Hypotheses) for cert in certs):
+            raise ConfigError('monitor certificates must be Hypotheses')
+        elif len(certs) > MAX_CERTIFICATES:
+            raise ConfigError(f'monitor certificates: at most {MAX_CERTIFICATES}, found '
+                              f'{len(certs)}')
+        certs = tuple(sorted(certs, key=lambda cert: -cert.mati_ns))
+        if certs[0].mati_ns != self.mati_ns:
+            raise ConfigError(f'monitor mati_ns {self.mati_ns} must be the largest MATI of '
+                              f'the certificates ({certs[0].mati_ns})')
+        object.__setattr__(self, 'certificates', certs)
 
     def mati_for_n(self, n: int | None) -> int | None:
         """The certified MATI (ns) for an observed persistence ``n`` (None: unknown)."""

@@ -6,7 +6,6 @@ from mati_monitor.monitor._events import (
     Level,
     OrderError,
     PersistenceError,
-    ShortInterval,
     Violation,
     WarnEvent,
 )
@@ -21,7 +20,7 @@ def status_message(level: Level, now_ns: int, *, mati_ns: int, warn_ns: int,
                    counts: dict[str, int], rejected: tuple[int, int],
                    waiting_for: tuple[str, ...],
                    last_error: Violation | GapClosed | None,
-                   last_warn: WarnEvent | None) -> str:
+                   last_warn: WarnEvent | None, covered_by: tuple[str, ...] = ()) -> str:
     """Describe why the loop is at ``level`` at ``now_ns``.
 
     Parameters
@@ -44,13 +43,15 @@ def status_message(level: Level, now_ns: int, *, mati_ns: int, warn_ns: int,
         Counts, as in :class:`~mati_monitor.monitor.LoopStatus`.
     counts : dict of str to int
         The WARN events by cause (``warn_intervals``, ``order_errors``,
-        ``persistence_errors``, ``delay_warnings``, ``short_intervals``).
+        ``persistence_errors``, ``delay_warnings``).
     rejected : (int, int)
         Future and stale stamps.
     waiting_for : tuple of str
-        Channels without a first message while the start waits for them.
+        Channels without a first message yet (the loop is WARN at least meanwhile).
     last_error, last_warn : event or None
         The events that last set the error and the warn latch.
+    covered_by : tuple of str
+        The labels of the covering certificates, best first (the first is named).
 
     Returns
     -------
@@ -77,11 +78,17 @@ def status_message(level: Level, now_ns: int, *, mati_ns: int, warn_ns: int,
         if gap is not None and gap >= warn_ns:
             return (f'WARN: silent for {format_ns_up(gap)} s >= {warn_ratio:g} '
                     f'x {mati} since {format_stamp(newest_ns)}')
+        if waiting_for:
+            text = f'WARN: waiting for a first message on {", ".join(waiting_for)}'
+            return text if last_warn is None else \
+                f'{text}; {warn_text(last_warn, warn_ratio, mati, counts)}'
         return 'WARN: ' + warn_text(last_warn, warn_ratio, mati, counts)
     if max_interval_ns is None:
         text = f'OK: no interval yet, {mati}'
     else:
         text = f'OK: max interval {format_ns_up(max_interval_ns)} s of {mati}'
+    if covered_by:
+        text += f' ({covered_by[0]})'
     if violations:
         text += f'; {violations} violation(s) earlier'
     return text + _rejected(rejected)
@@ -103,12 +110,6 @@ def warn_text(event: WarnEvent, warn_ratio: float, mati: str, counts: dict[str, 
         return (f'delay {format_ns_up(event.delay_ns)} s > {limit} '
                 f'{format_ns_down(event.limit_ns)} s at {stamp} on {event.channel}; '
                 f'{counts["delay_warnings"]} delay warning(s) in total')
-    if isinstance(event, ShortInterval):
-        # Below a lower bound: the interval down, h_min up (the comparison reads true).
-        return (f'interval {format_ns_down(event.interval_ns)} s < h_min '
-                f'{format_ns_up(event.h_min_ns)} s at {stamp} on {event.channel} (the '
-                f'discrete certificate assumes intervals >= h_min); '
-                f'{counts["short_intervals"]} short interval(s) in total')
     return (f'interval {format_ns_up(event.interval_ns)} s >= {warn_ratio:g} x {mati} at '
             f'{stamp}')
 
@@ -127,6 +128,19 @@ def _describe_error(event: Violation | GapClosed | None, mati: str) -> str:
     if isinstance(event, Violation) and event.kind == 'interval':
         return (f'ERROR: interval {format_ns_up(event.interval_ns)} s > {mati} at '
                 f'{format_stamp(event.stamp_ns)}')
+    if isinstance(event, Violation) and event.kind == 'short':
+        # Below a lower bound: the interval down, h_min up (the comparison reads true).
+        return (f'ERROR: interval {format_ns_down(event.interval_ns)} s < h_min '
+                f'{format_ns_up(event.limit_ns)} s at {format_stamp(event.stamp_ns)}, outside '
+                f'every certificate that covered the loop ({mati})')
+    if isinstance(event, Violation) and event.kind == 'merge':
+        return (f'ERROR: transmission of several nodes at once at '
+                f'{format_stamp(event.stamp_ns)}, covered by no certificate that covered the '
+                f'loop ({mati})')
+    if isinstance(event, Violation) and event.kind == 'delay':
+        return (f'ERROR: delay {format_ns_up(event.interval_ns)} s > '
+                f'{format_ns_down(event.limit_ns)} s (min of interval and MAD) at '
+                f'{format_stamp(event.stamp_ns)} on {event.channel}')
     if isinstance(event, Violation):
         return f'ERROR: silence > {mati} after {format_stamp(event.prev_stamp_ns)}'
     return f'ERROR: {mati} exceeded'

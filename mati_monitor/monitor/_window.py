@@ -44,7 +44,7 @@ from mati_monitor.monitor._arrays import (
 from mati_monitor.monitor._events import LEVELS
 from mati_monitor.monitor._rules import NEVER, level_code, silence_base
 
-__all__ = ['window_limit', 'window_release']
+__all__ = ['window_limit', 'window_ops', 'window_release', 'WindowOps']
 
 
 
@@ -78,16 +78,27 @@ def window_limit(mon, recv: np.ndarray, valid: np.ndarray, cut: int) -> int:
             cut = int(at[int(over[0])])
     return cut
 
-def window_release(mon, stamps: np.ndarray, chans: np.ndarray, recv: np.ndarray,
-                    valid: np.ndarray, slow: np.ndarray | None, delay: np.ndarray,
-                    events: list) -> None:
-    """The reorder buffer, transmissions, checks and levels of a block's messages."""
+class WindowOps:
+    """The buffer's operations for a block (:func:`window_ops`); plain arrays."""
+
+    __slots__ = ('at', 's', 'r', 'c', 'n_old', 'expiries', 'queued', 'top', 'expired',
+                 'mark0', 'push', 'late', 'merge', 'pushed', 'seq0', 'rest', 'op_stamp',
+                 'op_chan', 'op_msg', 'fresh', 'shared')
+
+
+def window_ops(mon, stamps: np.ndarray, chans: np.ndarray, recv: np.ndarray,
+               valid: np.ndarray) -> WindowOps | None:
+    """The releases and joins of a block's valid messages, in observe's order.
+
+    Changes nothing (:func:`window_release` commits them); None when no message is valid.
+    """
     window = mon.buffer.window
-    at = np.flatnonzero(valid)
+    ops = WindowOps()
+    ops.at = at = np.flatnonzero(valid)
     size = at.size
     if not size:
-        return
-    s, r, c = stamps[at], recv[at], chans[at]
+        return None
+    ops.s, ops.r, ops.c = s, r, c = stamps[at], recv[at], chans[at]
     # The arrival queue: what is left from before, then every valid message.
     old = list(mon.buffer.arrivals)
     n_old = len(old)
@@ -103,7 +114,6 @@ def window_release(mon, stamps: np.ndarray, chans: np.ndarray, recv: np.ndarray,
     push = s > marks
     late = s < marks
     merge = (s == marks) & (marks > 0)
-    mon.stamps.late += int(np.count_nonzero(late))
 
     # Buffered stamps (from before, in arrival order, then this block's) and the message
     # releasing each. The release order is that of (stamp, arrival number): a stamp is
@@ -118,13 +128,15 @@ def window_release(mon, stamps: np.ndarray, chans: np.ndarray, recv: np.ndarray,
                               seq0 + np.arange(pushed.size, dtype=np.int64)))
     buf_chan = np.concatenate((np.array([e[2] for e in heap], dtype=np.int64),
                                c[pushed].astype(np.int64)))
+    buf_recv = np.concatenate((np.array([e[3] for e in heap], dtype=np.int64), r[pushed]))
     if buf_stamp.size > 1 and not bool((buf_stamp[1:] >= buf_stamp[:-1]).all()):
         order = np.argsort(buf_stamp, kind='stable')  # ties stay in arrival order
         buf_stamp, buf_seq, buf_chan = buf_stamp[order], buf_seq[order], buf_chan[order]
+        buf_recv = buf_recv[order]
     released_at = np.searchsorted(marks, buf_stamp, side='left')
     done = int(np.searchsorted(released_at, size))  # released in this block
     rest = list(zip(buf_stamp[done:].tolist(), buf_seq[done:].tolist(),
-                    buf_chan[done:].tolist(), strict=True))
+                    buf_chan[done:].tolist(), buf_recv[done:].tolist(), strict=True))
     heapq.heapify(rest)
 
     # Operations in observe's order: per message its releases, then its own join.
@@ -155,7 +167,25 @@ def window_release(mon, stamps: np.ndarray, chans: np.ndarray, recv: np.ndarray,
         prev_rel[1:] = op_stamp[rel[:-1]]
     fresh = np.zeros(op_msg.size, dtype=bool)
     fresh[rel[op_stamp[rel] > prev_rel]] = True
-    shared = ~fresh
+    ops.n_old, ops.expiries, ops.queued, ops.top = n_old, expiries, queued, top
+    ops.expired, ops.mark0, ops.push, ops.late, ops.merge = expired, mark0, push, late, merge
+    ops.pushed, ops.seq0, ops.rest = pushed, seq0, rest
+    ops.op_stamp, ops.op_chan, ops.op_msg, ops.fresh, ops.shared = (op_stamp, op_chan, op_msg,
+                                                                    fresh, ~fresh)
+    return ops
+
+
+def window_release(mon, ops: WindowOps, stamps: np.ndarray, chans: np.ndarray,
+                   slow: np.ndarray | None, delay: np.ndarray, events: list) -> None:
+    """The reorder buffer, transmissions, checks and levels of a block's messages."""
+    at, s, r, c = ops.at, ops.s, ops.r, ops.c
+    size = at.size
+    n_old, expiries, queued, top = ops.n_old, ops.expiries, ops.queued, ops.top
+    expired, mark0, push = ops.expired, ops.mark0, ops.push
+    pushed, seq0, rest = ops.pushed, ops.seq0, ops.rest
+    op_stamp, op_chan, op_msg, fresh, shared = (ops.op_stamp, ops.op_chan, ops.op_msg,
+                                                ops.fresh, ops.shared)
+    mon.stamps.late += int(np.count_nonzero(ops.late))
 
     # ---- transmissions over the operations (as the window-less block over messages),
     # then the candidates message by message: its delay events, then its operations

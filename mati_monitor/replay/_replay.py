@@ -53,7 +53,6 @@ from mati_monitor.monitor import (
     DelayExceeded,
     OrderError,
     PersistenceError,
-    ShortInterval,
     Violation,
 )
 from mati_monitor.plan import LoopPlan, monitor_for, plan_loop
@@ -303,8 +302,7 @@ def _check_loop(loop: LoopConfig, plan: LoopPlan, source: str, reads: list,
                         event.channel or '', event.prev_channel, event.kind)
         for event in events if isinstance(event, Violation))
     status = monitor.status(now)
-    causes = {OrderError: 'order', PersistenceError: 'persistence', DelayExceeded: 'delay',
-              ShortInterval: 'short'}
+    causes = {OrderError: 'order', PersistenceError: 'persistence', DelayExceeded: 'delay'}
     marks = tuple((causes[type(event)], event.stamp_ns) for event in events
                   if type(event) in causes)
     if exact:

@@ -41,7 +41,6 @@ from mati_monitor.monitor import (
     LevelChange,
     OrderError,
     PersistenceError,
-    ShortInterval,
     Violation,
     WarnInterval,
 )
@@ -413,7 +412,7 @@ class MatiMonitorNode(Node):
         if any(isinstance(event, LevelChange) for event in events):
             self._publish_now()
         elif any(isinstance(event, (Violation, GapClosed, WarnInterval, OrderError,
-                                    PersistenceError, DelayExceeded, ShortInterval))
+                                    PersistenceError, DelayExceeded))
                  for event in events):
             self._publish_soon()
         name = loop.plan.config.name
