@@ -115,7 +115,9 @@ def status_report(status: LoopStatus, plan: LoopPlan, note: str | None = None,
     lost = lost or {}
     observed_n = status.observed_n
     values = [
-        ('mati_s', seconds_down(plan.mati_ns)),
+        # The largest MATI of the certificates covering the current segment (NOTES 1.8).
+        ('mati_s', seconds_down(status.mati_ns)),
+        ('covered_by', '; '.join(status.covered_by) or MISSING),
         ('last_interval_s', seconds_up(status.last_interval_ns)),
         ('max_interval_s', seconds_up(status.max_interval_ns)),
         ('mean_interval_s', seconds_up(status.mean_interval_ns)),
@@ -129,6 +131,8 @@ def status_report(status: LoopStatus, plan: LoopPlan, note: str | None = None,
         ('persistence_errors', str(status.persistence_errors)),
         ('delay_warnings', str(status.delay_warnings)),
         ('short_intervals', str(status.short_intervals)),
+        ('merge_violations', str(status.merge_violations)),
+        ('delay_violations', str(status.delay_violations)),
         ('since_last_s', seconds_up(status.since_last_ns)),
         ('worst_ratio', ratio_text(status.worst_ratio)),
         ('observed_N', _count(observed_n)),

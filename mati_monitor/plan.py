@@ -26,7 +26,7 @@ from mati_monitor.certify import (
 )
 from mati_monitor.errors import ConfigError
 from mati_monitor.loops import LoopConfig, check_nodes
-from mati_monitor.monitor import ChannelSpec, LoopMonitor, MonitorSettings
+from mati_monitor.monitor import ChannelSpec, Hypotheses, LoopMonitor, MonitorSettings
 from mati_monitor.units import NS_PER_S, format_down, format_up
 
 __all__ = ['LoopPlan', 'plan_loop', 'monitor_for', 'rr_order_for', 'FIXED']
@@ -237,14 +237,33 @@ def monitor_for(plan: LoopPlan, *, error_hold_ns: int = NS_PER_S,
         If a setting is out of range.
     """
     loop = plan.config
+    certificates = hypotheses_of(plan)
     settings = MonitorSettings(
-        mati_ns=plan.mati_ns, warn_ratio=loop.warn_ratio, error_hold_ns=error_hold_ns,
+        mati_ns=max(cert.mati_ns for cert in certificates), warn_ratio=loop.warn_ratio,
+        error_hold_ns=error_hold_ns,
         reorder_window_ns=loop.reorder_window_ns, reset_threshold_ns=reset_threshold_ns,
         rr_order=plan.rr_order, persistent_n=plan.persistent_n, h_min_ns=plan.h_min_ns,
         mad_ns=plan.mad_ns, max_delay_ns=loop.max_delay_ns,
-        stamp_tolerance_ns=loop.stamp_tolerance_ns, graded_mati_ns=plan.mati_by_n)
+        stamp_tolerance_ns=loop.stamp_tolerance_ns, graded_mati_ns=plan.mati_by_n,
+        certificates=certificates)
     channels = [ChannelSpec(chan.topic, chan.node) for chan in loop.channels]
     return LoopMonitor(loop.name, channels, settings)
+
+
+def hypotheses_of(plan: LoopPlan) -> tuple[Hypotheses, ...]:
+    """What the monitor checks of each certificate of a plan (one for a configured MATI).
+
+    Delays are judged only when a certificate has a MAD (``certify.mad`` lists one > 0);
+    then a certificate without one assumes no delay (MAD 0). With MAD 0 alone they are
+    measured and reported, not checked, since a recorder's log time is not the loop's
+    arrival time.
+    """
+    if not plan.certificates:
+        return (Hypotheses(FIXED, plan.mati_ns, plan.h_min_ns or 0, True, plan.mad_ns),)
+    judged = any(bound.mad_ns is not None for bound in plan.certificates)
+    return tuple(Hypotheses(bound.hypotheses, bound.mati_ns, bound.h_min_ns or 0,
+                            bound.merges, bound.mad_ns if bound.mad_ns is not None or not judged
+                            else 0) for bound in plan.certificates)
 
 
 def _log_plan(log, plan: LoopPlan, selection) -> None:

@@ -91,14 +91,9 @@ def _json(capsys, *args):
 
 
 def _started(messages, topics=TOPICS):
-    """The messages from the one that completes the set of topics on: the monitor (node and
-    replay) measures from there (``start_when_all_channels``, issue 13)."""
-    seen = set()
-    for number, (topic, _) in enumerate(messages):
-        seen.add(topic)
-        if seen >= set(topics):
-            return messages[number:]
-    return []
+    """The messages the monitor (node and replay) measures: all of them, from the first
+    message of any topic on (issue 18: waiting for the other topics drops nothing)."""
+    return [message for message in messages if message[0] in topics]
 
 
 def _expected(messages):
@@ -137,7 +132,7 @@ def test_replay_finds_exactly_the_planned_violations(tmp_path, capsys):
     (loop,) = doc['loops']
     assert loop['name'] == 'lp' and loop['mati_s'] == MATI / NS_PER_S
     # Measuring starts at the second message, which completes the set of topics.
-    assert loop['transmissions'] == len(messages) - 1 and loop['messages'] == len(messages)
+    assert loop['transmissions'] == len(messages) and loop['messages'] == len(messages)
     assert loop['warnings'] == warnings
     assert loop['max_interval_s'] == 250 * MS / NS_PER_S
     p99 = float(np.quantile(intervals, 0.99))
@@ -155,9 +150,9 @@ def test_replay_finds_exactly_the_planned_violations(tmp_path, capsys):
     code, out, err = _replay(capsys, bag, '--config', config)
     assert code == 1 and err == ''
     assert 'loop lp: MATI 0.1 s (fixed in the config' in out
-    assert f'messages {len(messages)}, transmissions {len(messages) - 1}' in out
+    assert f'messages {len(messages)}, transmissions {len(messages)}' in out
     assert 'warnings 3 (3 near miss(es) >= 0.08 s = 0.8 x MATI)' in out
-    assert 'violations 3: VIOLATED' in out
+    assert 'violations 3 (3 interval): VIOLATED' in out
     for item in violations:
         seconds, rest = divmod(item['stamp_ns'], NS_PER_S)
         row = [line for line in out.splitlines() if f'{seconds}.{rest:09d}' in line]
@@ -176,7 +171,7 @@ def test_clean_bag_exits_0(tmp_path, capsys):
     assert code == 0
     (loop,) = doc['loops']
     assert loop['violations'] == [] and loop['warnings'] == 1
-    assert loop['transmissions'] == 211 and loop['max_interval_s'] == WARN / NS_PER_S
+    assert loop['transmissions'] == 212 and loop['max_interval_s'] == WARN / NS_PER_S
     code, out, _ = _replay(capsys, bag, '--config', _config(tmp_path))
     assert code == 0 and 'violations 0' in out
     assert out.rstrip().endswith('verdict: OK: no violation of the MATI in 1 loop(s)')
@@ -189,7 +184,7 @@ def test_relative_config_topics_are_the_root_namespace_topics(tmp_path, capsys):
     bag = _write(tmp_path / 'rel.mcap', messages)
     code, doc, _ = _json(capsys, bag, '--config', _config(tmp_path, topics=('t/x1', 't/x2')))
     (loop,) = doc['loops']
-    assert code == 1 and loop['transmissions'] == 26 and len(loop['violations']) == 1
+    assert code == 1 and loop['transmissions'] == 27 and len(loop['violations']) == 1
     assert loop['violations'][0]['topic'] in TOPICS
     assert [chan['topic'] for chan in loop['channels']] == list(TOPICS)
     # `x` and `/x` are one topic: refused, not counted twice.
@@ -230,7 +225,7 @@ def test_many_violations_are_cut_in_the_table_not_in_json(tmp_path, capsys):
     config = _config(tmp_path)
     code, out, _ = _replay(capsys, bag, '--config', config)
     assert code == 1
-    assert 'violations 35: VIOLATED' in out
+    assert 'violations 35 (35 interval): VIOLATED' in out
     assert f'... and {35 - TABLE_VIOLATIONS} more' in out
     assert sum(1 for line in out.splitlines() if '/t/x' in line and ' 1.200' in line) == \
         TABLE_VIOLATIONS
@@ -527,7 +522,7 @@ def test_mostly_malformed_messages_warn_but_still_run(tmp_path):
     assert result.stderr == ('mati replay: warning: loop lp: 40 of 71 message(s) malformed '
                              '(no readable header stamp), skipped; the verdict covers the '
                              'rest only\n')
-    assert 'violations 1: VIOLATED' in result.stdout
+    assert 'violations 1 (1 interval): VIOLATED' in result.stdout
     # Fewer than half malformed: no warning.
     result = _cli(_write_raw(tmp_path / 'few.mcap', sorted(good + items[-5:],
                                                            key=lambda item: item[2])),
@@ -593,7 +588,7 @@ def test_node_and_replay_agree_on_the_same_stream(tmp_path, capsys):
         # it, and for one more periodic status, before stopping the node.
         arrival, _ = probe.wait_status(
             lambda m: counts(m) is not None
-            and int(counts(m)['transmissions']) == len(stamps) - 1
+            and int(counts(m)['transmissions']) == len(stamps)
             and int(counts(m)['violations']) == len(planned_violations) + 1, timeout=15)
         probe.wait_status(lambda m: counts(m) is not None, after=arrival, timeout=5)
         out = stop_node(proc)
@@ -613,9 +608,8 @@ def test_node_and_replay_agree_on_the_same_stream(tmp_path, capsys):
     loop = doc['loops'][0]
     node = {key: final[key] for key in ('transmissions', 'violations', 'warnings',
                                         'max_interval_s', 'p99_interval_s', 'since_last_s')}
-    # The node saw the planned stream (measuring from the second message, which completes
-    # the set of topics) ...
-    assert int(node['transmissions']) == len(stamps) - 1
+    # The node saw the planned stream (measuring from the first message: issue 18) ...
+    assert int(node['transmissions']) == len(stamps)
     assert int(node['warnings']) == len(planned_warnings)
     assert float(node['since_last_s']) > 0.5  # ... and then the silence after it
     # ... and replay of what it recorded gives the same counts, the final silence included:

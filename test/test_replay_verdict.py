@@ -68,7 +68,7 @@ def test_a_bag_ending_in_silence_is_a_violation_as_in_the_node(tmp_path, capsys)
     assert item == {'stamp_s': (last + MATI) / NS_PER_S, 'interval_s': (end - last) / NS_PER_S,
                     'topic': None, 'kind': 'silence', 'stamp_ns': last + MATI,
                     'interval_ns': end - last, 'prev_stamp_ns': last,
-                    'prev_topic': messages[-1][0]}
+                    'prev_topic': messages[-1][0], 'mati_s': MATI / NS_PER_S, 'limit_s': None}
     assert loop['end_of_bag'] == 'silence' and loop['end_of_bag_s'] == end / NS_PER_S
     assert doc['verdict']['exit_code'] == 1 and not doc['verdict']['ok']
     code, out, _ = _replay(capsys, bag, '--config', config)

@@ -27,7 +27,7 @@ from mati_monitor.certify._model import Model, with_protocol
 from mati_monitor.certify._point import Verified
 from mati_monitor.certify._protocol import persistent
 from mati_monitor.errors import CertificationError, ConfigError
-from mati_monitor.units import NS_PER_S, ns_ceil, ns_floor
+from mati_monitor.units import NS_PER_S, format_ns_down, format_ns_up, ns_ceil, ns_floor
 
 __all__ = ['Method', 'Bound', 'Selection', 'Best', 'certify_loop', 'best_of', 'best_point',
            'wanted', 'certified_ns', 'persistence_bounds', 'PERSISTENCE_SPAN', 'PAPER',
@@ -101,6 +101,13 @@ class Bound:
         The certified bound in seconds as proven (before rounding to ns; for display).
     k, gamma, L : float or None
         The paper's method: the certificate's k and its checked gamma and L.
+    protocol : str
+        The protocol it assumes (the model's; the monitor checks it for every certificate).
+    merges : bool
+        Whether it covers a transmission of several nodes at once (messages with one stamp):
+        the paper's Lyapunov function drops at least as much as for each node alone (NOTES
+        1.6), a discrete certificate only when its maps include the merged resets (NOTES
+        1.8).
     """
 
     method: Method
@@ -112,6 +119,8 @@ class Bound:
     k: float | None = None
     gamma: float | None = None
     L: float | None = None
+    protocol: str = ''
+    merges: bool = True
 
     @property
     def label(self) -> str:
@@ -119,6 +128,29 @@ class Bound:
         if self.method is Method.PAPER:
             return f'{Method.PAPER} k={self.k:.4g}'
         return str(Method.DISCRETE)
+
+    @property
+    def hypotheses(self) -> str:
+        """The certificate and its hypotheses in one line, e.g. ``'discrete h_min=0.001 s
+        tau=0.878 s'`` (tau and MAD rounded down, h_min up: never more than proven)."""
+        name = 'paper' if self.method is Method.PAPER else str(self.method)
+        parts = [name]
+        if self.h_min_ns is not None:
+            parts.append(f'h_min={format_ns_up(self.h_min_ns)} s')
+        if self.mad_ns is not None:
+            parts.append(f'mad={format_ns_down(self.mad_ns)} s')
+        parts.append(f'tau={format_ns_down(self.mati_ns)} s')
+        if not self.merges:
+            parts.append('no merges')
+        return ' '.join(parts)
+
+    def as_dict(self) -> dict[str, Any]:
+        """``certificates[]`` of the JSON outputs: method, bounds in s, protocol, merges."""
+        return {'method': str(self.method), 'mati_s': self.mati_ns / NS_PER_S,
+                'h_min_s': None if self.h_min_ns is None else self.h_min_ns / NS_PER_S,
+                'mad_s': None if self.mad_ns is None else self.mad_ns / NS_PER_S,
+                'protocol': self.protocol, 'merges': self.merges,
+                'verified': str(self.verified), 'label': self.hypotheses}
 
 
 @dataclass(frozen=True)
@@ -226,12 +258,17 @@ class Selection:
 def _paper_bound(model: Model, result: DeltaResult) -> Bound:
     point = result.improved
     return Bound(Method.PAPER, certified_ns(point.mati_s, model.protocol.sampled_data), None,
-                 None, point.verified, point.mati_s, k=point.k, gamma=point.gamma, L=point.L)
+                 None, point.verified, point.mati_s, k=point.k, gamma=point.gamma, L=point.L,
+                 protocol=str(model.protocol.name), merges=True)
 
 
 def _discrete_bound(model: Model, point) -> Bound:
+    # A point that does not say (older cache formats) covers merges only for sampled data,
+    # whose one reset is the same map whichever channels carry it.
+    merges = getattr(point, 'merges', model.protocol.sampled_data)
     return Bound(Method.DISCRETE, certified_ns(point.mati_s, model.protocol.sampled_data),
-                 _ceil_ns(point.h_min_s), _floor_ns(point.mad_s), point.verified, point.mati_s)
+                 _ceil_ns(point.h_min_s), _floor_ns(point.mad_s), point.verified, point.mati_s,
+                 protocol=str(model.protocol.name), merges=bool(merges))
 
 
 def certify_loop(model: Model, delta: float | None = None, *, rr_order=None,

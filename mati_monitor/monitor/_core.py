@@ -1,9 +1,8 @@
 r"""Interval monitor of one networked control loop against its certified MATI.
 
-The stability certificate (paper, Theorem 1 with eq. ``eq_bound``) holds while the time
-between two consecutive transmissions of the network stays below :math:`\tau_{MATI}`,
-whichever node transmits. :class:`LoopMonitor` therefore merges the stamps of every channel of
-a loop into one sequence of transmissions and checks the intervals of that sequence.
+A certificate (paper, Theorem 1 with eq. ``eq_bound``; the exact discretisation) holds while
+the intervals between consecutive transmissions of the network, whichever node transmits,
+stay in its range: :class:`LoopMonitor` merges the channels into one transmission sequence.
 
 The core is pure Python (no ROS): the node feeds it ``(stamp, channel, receive time)`` from its
 subscription callbacks and calls :meth:`LoopMonitor.check_deadline` from a timer; offline
@@ -30,64 +29,56 @@ emitted and the sequence restarts from that stamp while the statistics continue.
 stamp far off the receive clock is rejected, and only a jump of both clocks restarts.
 
 The loop's clock is the latest of ``check_deadline``'s ``now_ns`` and, per used stamp,
-``min(stamp, receive time)``; the silence deadline of the newest transmission is
-``min(stamp, receive time) + MATI``, so a stamp ahead of its receive time cannot postpone an
-``ERROR``. The delay of a message is its receive time minus its stamp (issue 10 §4).
+``min(stamp, receive time)``, from which the silence deadline (``+ MATI``) is measured: a stamp
+ahead of its receive time cannot postpone an ``ERROR``. A delay is receive time minus stamp.
 
 Start-up
 --------
-With ``start_when_all_channels`` (default) the loop stays ``STALE`` -- messages are counted,
-nothing else -- until every channel has delivered a first valid message (non-zero, not
-rejected); measuring starts at the message that completes the set (``started``,
-``waiting_for`` in :class:`LoopStatus`). A time reset later does not wait again.
+The first valid message (non-zero, not rejected) starts the loop: a silence after it counts
+whether or not every channel has spoken. Until each has (``started``, ``waiting_for`` in
+:class:`LoopStatus`; ``start_when_all_channels``), the level is ``WARN`` at least.
 
 Merging
 -------
 A transmission is a distinct stamp value. The same stamp on several channels is *one
-transmission of the union of their nodes* (its Lyapunov function drops at least as much as
-for each node alone; issue 10 §3): round-robin order and persistence count it so, e.g. nodes
-{0, 1} at one stamp cover both turns whatever their arrival order. The same stamp twice in a
-row on one channel is a *duplicate*; a stamp ``<= 0`` (an unset header) is a *zero stamp*;
-both are ignored. With ``reorder_window_ns = 0`` a stamp is used at once, and one older than
-the last used stamp is *late* (counted, not used). With a window ``W > 0`` arrivals wait in
-a bounded buffer: an arrival received at ``r`` expires at ``r + W``; when it expires, it and
-every buffered stamp not newer than it are released in stamp order (a watermark), so no
-arrival is held longer than ``W`` and stamps that arrive out of order across channels by
-less than ``W`` are merged exactly. If the buffer reaches ``reorder_capacity``, its oldest
-arrival is expired early.
+transmission of the union of their nodes*: round-robin order and persistence count it so;
+whether a certificate covers it is one of its hypotheses. The same stamp twice in a row on
+one channel is a *duplicate*; a stamp ``<= 0`` (an unset header) is a *zero stamp*; both are
+ignored. With ``reorder_window_ns = 0`` a stamp is used at once, and one older than the last
+used stamp is *late* (counted, not used). With a window ``W > 0`` arrivals wait in a bounded
+buffer: an arrival received at ``r`` expires at ``r + W``; when it expires, it and every
+buffered stamp not newer than it are released in stamp order (a watermark), so no arrival is
+held longer than ``W`` and stamps that arrive out of order across channels by less than
+``W`` are merged exactly. If the buffer reaches ``reorder_capacity``, its oldest arrival is
+expired early. A transmission is *closed* when the next one is used (or at a time reset, or
+``flush``): only then are its nodes final, so its merges, delay, round-robin order and
+persistence are judged then (its events come with the message that closed it).
 
-A transmission is *closed* when the next one is used (or at a time reset, or ``flush``):
-only then are its nodes final, so its round-robin order and the persistence counts are
-checked then, and an :class:`OrderError` / :class:`PersistenceError` comes with the message
-that closed it (its ``stamp_ns`` is that of the transmission concerned).
+Levels and the certificates
+---------------------------
+Every certificate of ``settings.certificates`` is its hypotheses (interval range, merges,
+delay bound; NOTES 1.8). The sequence is judged in segments: every certificate covers a
+segment at its start, each transmission keeps those whose hypotheses it satisfies
+(:class:`~mati_monitor.monitor._parts.Cover`), and one that leaves every certificate still
+covering is a :class:`Violation` (``interval``, ``short``, ``merge`` or ``delay``); a new
+segment starts after it. The MATI (silence deadline, warning band) is the largest of the
+covering certificates'.
 
-Levels
-------
-- ``STALE``: no transmission yet (or still waiting for the channels).
-- ``ERROR``: an interval ``> MATI`` or a silence ``> MATI`` (found by the clock in
+- ``STALE``: no transmission yet.
+- ``ERROR``: a violation, or a silence longer than the MATI (found by the clock in
   :meth:`~LoopMonitor.check_deadline`), latched until ``error_hold_ns`` after the stamp that
-  ended it (a silence keeps ``ERROR`` for as long as it lasts).
-- ``WARN``: a WARN event, latched for the same ``error_hold_ns`` (so that a single one at
-  5 kHz is still visible on a 1 Hz diagnostics display), or a silence in progress that has
-  reached ``warn_ratio * MATI`` (rounded to the nearest ns). The WARN events, each counted in
-  ``warnings`` and in its own counter: an interval ``>= warn_ratio * MATI``
-  (``warn_intervals``); with ``rr_order``, a transmission out of the round-robin order
-  (``order_errors``: the RR certificate assumes the order); with ``persistent_n`` = N, a
-  node silent for N consecutive transmissions (``persistence_errors``); a delay above
-  ``max_delay_ns`` or ``mad_ns`` (``delay_warnings``); an interval below ``h_min_ns``
-  (``short_intervals``; merged simultaneous messages are one transmission, no interval).
+  ended it (a silence keeps ``ERROR`` for as long as it lasts). One gap counts once: the
+  transmission that ends a reported silence is a :class:`GapClosed`.
+- ``WARN``: a WARN event, latched for the same ``error_hold_ns``, or a silence in progress
+  that has reached ``warn_ratio * MATI``, or a channel still awaited. The WARN events, each
+  counted in ``warnings`` and in its own counter: a near miss (``warn_intervals``); with
+  ``rr_order`` a transmission out of turn (``order_errors``); with ``persistent_n`` = N a node
+  silent for N transmissions (``persistence_errors``); a delay above ``max_delay_ns``
+  (``delay_warnings``).
 - ``OK`` otherwise.
 
-One gap counts as one violation: when a silence has been reported and the transmission that
-ends it arrives, it produces a :class:`GapClosed` event carrying the real interval (which
-enters the statistics) instead of a second :class:`Violation`.
-
-Persistence
------------
-Per node the monitor counts the transmissions since the node last sent (from the first
-transmission of a sequence). ``observed_n`` is 1 + the most such count ever reached (the
-most transmissions of other nodes between two of one node's, open runs included): the
-smallest persistence N the schedule seen so far satisfies; None until every node has sent.
+``observed_n`` (:class:`~mati_monitor.monitor._parts.PersistenceRule`) is the smallest
+persistence N the schedule seen so far satisfies.
 """
 
 import heapq

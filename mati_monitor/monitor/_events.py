@@ -379,6 +379,8 @@ short_intervals, merge_violations, delay_violations : int
         Counts, as in :class:`LoopStatus`.
     covering : int
         Bit set of the covering certificates (``settings.certificates``).
+    first_left : tuple of (int or None)
+        Per certificate, the stamp of the first transmission that left it.
     newest_base_ns : int or None
         ``min(stamp, receive time)`` of the newest stamp: the silence deadline is this plus
         the MATI.
@@ -436,6 +438,7 @@ short_intervals, merge_violations, delay_violations : int
     merge_violations: int
     delay_violations: int
     covering: int
+    first_left: tuple[int | None, ...]
     newest_base_ns: int | None
     open_nodes: int
     open_channels: tuple[int, ...]

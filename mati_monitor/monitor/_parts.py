@@ -146,15 +146,28 @@ class Cover:
     """
 
     __slots__ = ('certs', 'all', 'cur', 'lo', 'hi', 'floor', 'merges', 'some_merge',
-                 'delays', 'mati', 'warn', 'ratio', '_info')
+                 'delays', 'mati', 'warn', 'ratio', 'first_left', '_info')
 
     def __init__(self, settings: MonitorSettings) -> None:
         self.certs = settings.certificates
         self.ratio = settings.warn_ratio
         self.all = (1 << len(self.certs)) - 1
         self.delays = any(cert.mad_ns is not None for cert in self.certs)
+        #: Per certificate, the stamp of the first transmission that left it (None: none).
+        self.first_left: list[int | None] = [None] * len(self.certs)
         self._info: dict = {}
         self.set(self.all)
+
+    def narrow(self, keep: int, stamp_ns: int) -> None:
+        """The transmission at ``stamp_ns`` keeps ``keep`` of the covering set (0: none, a
+        violation: a new segment starts with every certificate)."""
+        gone = self.cur & ~keep
+        bit = 0
+        while gone >> bit:
+            if gone >> bit & 1 and self.first_left[bit] is None:
+                self.first_left[bit] = stamp_ns
+            bit += 1
+        self.set(keep if keep else self.all)
 
     def set(self, mask: int) -> None:
         """Make ``mask`` (non-zero) the covering set."""
@@ -251,7 +264,7 @@ class IntervalRule:
     def _violation(self, event: Violation, stamp_ns: int) -> Violation:
         self.violations += 1
         self.latches.error(event, stamp_ns)
-        self.cover.restart()
+        self.cover.narrow(0, stamp_ns)
         return event
 
     def judge(self, stamp_ns: int, prev_stamp_ns: int, interval_ns: int, channel: str,
@@ -283,7 +296,7 @@ class IntervalRule:
                 return self._violation(Violation(
                     'short', self.name, stamp_ns, prev_stamp_ns, interval_ns, cover.mati,
                     channel, prev_channel, cover.smallest_h_min()), stamp_ns)
-            cover.set(keep)
+            cover.narrow(keep, stamp_ns)
         if interval_ns < cover.warn:
             return None
         self.warn_intervals += 1
@@ -297,7 +310,7 @@ class IntervalRule:
         cover = self.cover
         keep = cover.for_merge()
         if keep:
-            cover.set(keep)
+            cover.narrow(keep, stamp_ns)
             return None
         self.merges += 1
         return self._violation(Violation('merge', self.name, stamp_ns, prev_stamp_ns, 0,
@@ -311,7 +324,7 @@ class IntervalRule:
         if keep == cover.cur:
             return None
         if keep:
-            cover.set(keep)
+            cover.narrow(keep, stamp_ns)
             return None
         self.delays += 1
         limit = cover.largest_mad() if next_ns is None else min(cover.largest_mad(), next_ns)

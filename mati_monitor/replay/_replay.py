@@ -299,7 +299,8 @@ def _check_loop(loop: LoopConfig, plan: LoopPlan, source: str, reads: list,
         now = max(now, end_ns)
     violations = tuple(
         ReplayViolation(event.stamp_ns, event.prev_stamp_ns, event.interval_ns,
-                        event.channel or '', event.prev_channel, event.kind)
+                        event.channel or '', event.prev_channel, event.kind, event.mati_ns,
+                        event.limit_ns)
         for event in events if isinstance(event, Violation))
     status = monitor.status(now)
     causes = {OrderError: 'order', PersistenceError: 'persistence', DelayExceeded: 'delay'}
@@ -334,7 +335,8 @@ def _check_loop(loop: LoopConfig, plan: LoopPlan, source: str, reads: list,
                       status=status, violations=violations, recorded_violations=len(recorded),
                       timeline_ns=timeline, timeline_exact=exact, live=live,
                       end_of_bag=end_of_bag, end_ns=end_ns, timeline_nodes=timeline_nodes,
-                      assumption_events=marks)
+                      assumption_events=marks,
+                      first_left=tuple(monitor.intervals.cover.first_left))
 
 
 def check_coverage(results: Sequence[LoopReplay]) -> list[str]:

@@ -27,6 +27,8 @@ from mati_monitor.replay._results import LoopReplay
 from mati_monitor.units import (
     format_down,
     format_interval_exact,
+    format_ns_down,
+    format_ns_up,
     format_seconds,
     format_stamp_exact,
 )
@@ -47,8 +49,7 @@ def _provenance(plan) -> str:
 _ASSUMPTION_LABELS = (
     ('order_errors', 'RR order error(s)'),
     ('persistence_errors', 'persistence error(s)'),
-    ('delay_warnings', 'delay(s) above the limit'),
-    ('short_intervals', 'interval(s) below h_min'),
+    ('delay_warnings', 'delay(s) above max_delay_s'),
     ('future_stamps', 'future stamp(s)'),
     ('stale_stamps', 'stale stamp(s)'),
 )
@@ -76,6 +77,9 @@ class Verdict:
         0 (OK): no violation, no assumption error, every live record confirmed; 1 otherwise
         (:data:`~mati_monitor.errors.EXIT_VIOLATIONS`): the certificate's guarantee is not
         shown for the bags.
+    covered : tuple of str
+        Per loop, ``'<loop> by <certificate>'``: the best certificate that covered the end of
+        its bags.
     """
 
     violations: int
@@ -84,6 +88,7 @@ class Verdict:
     assumptions: tuple[tuple[str, int], ...]
     live_notes: tuple[str, ...]
     exit_code: int
+    covered: tuple[str, ...] = ()
 
     @property
     def ok(self) -> bool:
@@ -100,6 +105,8 @@ class Verdict:
         else:
             head = f'verdict: OK: no violation of the MATI in {self.loops} loop(s)'
         extra = []
+        if self.covered and not (self.violations or self.assumptions or self.live_notes):
+            extra.append('covered: ' + ', '.join(self.covered))
         if self.assumptions:
             labels = dict(_ASSUMPTION_LABELS)
             extra.append('assumptions broken: ' + ', '.join(
@@ -112,7 +119,7 @@ class Verdict:
         return {'ok': self.ok, 'exit_code': self.exit_code, 'violations': self.violations,
                 'violated_loops': self.violated_loops, 'loops': self.loops,
                 'assumptions': dict(self.assumptions), 'live': list(self.live_notes),
-                'line': self.line()}
+                'covered': list(self.covered), 'line': self.line()}
 
 
 def verdict(results: Sequence[LoopReplay]) -> Verdict:
@@ -130,7 +137,10 @@ def verdict(results: Sequence[LoopReplay]) -> Verdict:
     return Verdict(violations=violations,
                    violated_loops=sum(1 for result in results if result.violations),
                    loops=len(results), assumptions=assumptions, live_notes=live_notes,
-                   exit_code=EXIT_VIOLATIONS if bad else EXIT_OK)
+                   exit_code=EXIT_VIOLATIONS if bad else EXIT_OK,
+                   covered=tuple(f'{result.name} by {result.status.covered_by[0]}'
+                                 for result in results
+                                 if result.status.covered_by and result.plan.certificates))
 
 
 def _delay_line(result: LoopReplay) -> str:
@@ -141,6 +151,22 @@ def _delay_line(result: LoopReplay) -> str:
     limit_text = f', limit {limit:g} s' if limit is not None else ', no limit (report only)'
     return (f'  delay (log time - header stamp) max {format_seconds(status.max_delay_ns, 6)} s, '
             f'p99 {format_seconds(status.p99_delay_ns, 6)} s{limit_text}')
+
+
+def _certificate_lines(result: LoopReplay) -> list[str]:
+    """Every certificate with its hypotheses and whether it covered the bag."""
+    certs = result.certificates()
+    if len(certs) < 2 and result.plan.method == 'fixed':
+        return []
+    lines = ['  certificates (every h_min shown; a violation is a transmission outside all '
+             'that covered it):']
+    for cert in certs:
+        state = 'covered the whole bag' if cert['covered'] else \
+            f"left at {format_stamp_exact(cert['left_at_stamp_ns'])}"
+        lines.append(f"    {cert['label']}: {state}")
+    covered = result.status.covered_by
+    lines.append('  covered by ' + (', '.join(covered) if covered else 'none') + ' at the end')
+    return lines
 
 
 def _protocol_line(result: LoopReplay) -> str:
@@ -194,14 +220,14 @@ def format_report(results: Sequence[LoopReplay], bag_paths: Sequence[str | os.Pa
                      f'mean {format_seconds(status.mean_interval_ns, 6)} s')
         lines.append(_delay_line(result))
         lines.append(_protocol_line(result))
+        lines.extend(_certificate_lines(result))
         warn = format_seconds(status.warn_ns, 6)
         causes = ', '.join(f'{value} {label}' for value, label in (
             (status.warn_intervals, f'near miss(es) >= {warn} s = '
                                     f'{result.plan.config.warn_ratio:g} x MATI'),
             (status.order_errors, 'order error(s)'),
             (status.persistence_errors, 'persistence error(s)'),
-            (status.delay_warnings, 'delay warning(s)'),
-            (status.short_intervals, 'short interval(s)')) if value)
+            (status.delay_warnings, 'delay warning(s)')) if value)
         lines.append(f'  warnings {status.warnings}' + (f' ({causes})' if causes else
                                                          f' (near miss: >= {warn} s)'))
         if result.recorded_violations:
@@ -211,13 +237,24 @@ def format_report(results: Sequence[LoopReplay], bag_paths: Sequence[str | os.Pa
         if not result.violations:
             lines.append('  violations 0')
             continue
-        lines.append(f'  violations {len(result.violations)}: VIOLATED')
-        rows = [('stamp [s]', 'interval [s]', 'x MATI', 'topic', 'after')]
+        kinds = {}
+        for violation in result.violations:
+            kinds[violation.kind] = kinds.get(violation.kind, 0) + 1
+        lines.append(f'  violations {len(result.violations)} ('
+                     + ', '.join(f'{count} {kind}' for kind, count in kinds.items())
+                     + '): VIOLATED')
+        rows = [('stamp [s]', 'kind', 'interval [s]', 'bound [s]', 'x bound', 'topic',
+                 'after')]
         for violation in result.violations[:limit]:
             silence = violation.kind == 'silence'
-            rows.append((format_stamp_exact(violation.stamp_ns),
+            # The MATI that was exceeded, or the h_min / delay bound that was broken.
+            bound = violation.limit_ns if violation.limit_ns is not None else \
+                violation.mati_ns if violation.mati_ns is not None else result.mati_ns
+            rows.append((format_stamp_exact(violation.stamp_ns), violation.kind,
                          ('>=' if silence else '') + format_interval_exact(violation.interval_ns),
-                         f'{violation.interval_ns / result.mati_ns:.3f}',
+                         format_ns_up(bound) if violation.kind == 'short'
+                         else format_ns_down(bound),
+                         f'{violation.interval_ns / bound:.3f}' if bound else '-',
                          '(silence to the end of the bag)' if silence else violation.topic,
                          violation.prev_topic))
         widths = [max(len(row[col]) for row in rows) for col in range(len(rows[0]))]

@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from mati_monitor.monitor import LoopStatus
-from mati_monitor.plan import LoopPlan
+from mati_monitor.plan import LoopPlan, hypotheses_of
 from mati_monitor.units import NS_PER_S, seconds
 
 __all__ = ['END_OF_BAG', 'ReplayViolation', 'LiveComparison', 'compare_live', 'LoopReplay']
@@ -110,7 +110,7 @@ END_OF_BAG = ('silence', 'ignore')
 
 @dataclass(frozen=True)
 class ReplayViolation:
-    """One interval longer than the MATI.
+    """One transmission (or silence) outside every certificate that covered the loop.
 
     Attributes
     ----------
@@ -119,13 +119,17 @@ class ReplayViolation:
     prev_stamp_ns : int
         The transmission before it.
     interval_ns : int
-        ``stamp_ns - prev_stamp_ns`` (> the MATI).
+        ``stamp_ns - prev_stamp_ns`` (the delay for ``'delay'``, 0 for ``'merge'``).
     topic, prev_topic : str
         The channels of the two transmissions (``topic`` is ``''`` for a silence).
-    kind : {'interval', 'silence'}
-        ``'silence'``: the loop was silent from ``prev_stamp_ns`` to the end of the bag for
-        ``interval_ns`` (> the MATI); ``stamp_ns`` is then its deadline ``prev_stamp_ns +
-        MATI``, as the node reports it.
+    kind : {'interval', 'silence', 'short', 'merge', 'delay'}
+        As :class:`~mati_monitor.monitor.Violation`: ``'silence'``: the loop was silent from
+        ``prev_stamp_ns`` to the end of the bag for ``interval_ns`` (> the MATI);
+        ``stamp_ns`` is then its deadline ``prev_stamp_ns + MATI``, as the node reports it.
+    mati_ns : int or None
+        The largest MATI of the certificates that covered the loop until then.
+    limit_ns : int or None
+        The bound broken when it is not the MATI (h_min, the delay bound).
     """
 
     stamp_ns: int
@@ -134,6 +138,8 @@ class ReplayViolation:
     topic: str
     prev_topic: str
     kind: str = 'interval'
+    mati_ns: int | None = None
+    limit_ns: int | None = None
 
     @property
     def stamp_s(self) -> float:
@@ -150,7 +156,8 @@ class ReplayViolation:
         return {'stamp_s': self.stamp_s, 'interval_s': self.interval_s,
                 'topic': self.topic or None, 'kind': self.kind,
                 'stamp_ns': self.stamp_ns, 'interval_ns': self.interval_ns,
-                'prev_stamp_ns': self.prev_stamp_ns, 'prev_topic': self.prev_topic}
+                'prev_stamp_ns': self.prev_stamp_ns, 'prev_topic': self.prev_topic,
+                'mati_s': seconds(self.mati_ns), 'limit_s': seconds(self.limit_ns)}
 
 
 @dataclass(frozen=True)
@@ -188,8 +195,12 @@ class LoopReplay:
         The network node of each timeline stamp (the node of its first message), for the
         plot.
     assumption_events : tuple of (str, int)
-        ``(cause, stamp_ns)`` of each RR order (``'order'``), persistence, delay and h_min
-        (``'short'``) error, in order (for the plot).
+        ``(cause, stamp_ns)`` of each RR order (``'order'``), persistence and delay
+        (``max_delay_s``) error, in order (for the plot).
+    first_left : tuple of (int or None)
+        Per certificate of the plan (:func:`~mati_monitor.plan.hypotheses_of`, best first),
+        the stamp of the first transmission that left its hypotheses (None: it covered the
+        whole bag).
     """
 
     plan: LoopPlan
@@ -209,6 +220,27 @@ class LoopReplay:
                                        compare=False, repr=False)
     assumption_events: tuple[tuple[str, int], ...] = field(default=(), compare=False,
                                                            repr=False)
+    first_left: tuple[int | None, ...] = ()
+
+    def certificates(self) -> list[dict[str, object]]:
+        """``certificates`` of ``--json``: each with ``covered`` and ``left_at_stamp``."""
+        bounds = self.plan.certificates
+        hyps = hypotheses_of(self.plan)
+        out = []
+        for number, hyp in enumerate(sorted(hyps, key=lambda h: -h.mati_ns)):
+            # Sorted as the monitor holds them (largest MATI first).
+            bound = next((b for b in bounds if b.hypotheses == hyp.label), None)
+            left = self.first_left[number] if number < len(self.first_left) else None
+            out.append({
+                'method': 'fixed' if bound is None else str(bound.method),
+                'mati_s': hyp.mati_ns / NS_PER_S,
+                'h_min_s': hyp.h_min_ns / NS_PER_S if hyp.h_min_ns else None,
+                'mad_s': seconds(hyp.mad_ns),
+                'protocol': self.plan.protocol_name if bound is None else bound.protocol,
+                'merges': hyp.merges, 'label': hyp.label,
+                'covered': left is None, 'left_at_stamp': seconds(left),
+                'left_at_stamp_ns': left})
+        return out
 
     @property
     def name(self) -> str:
@@ -234,15 +266,15 @@ class LoopReplay:
     def assumption_errors(self) -> dict[str, int]:
         """Counts of events that break an assumption of the certificate (not near misses).
 
-        RR order and persistence errors (the protocol), delays above ``max_delay_s`` or the
-        certificate's MAD, intervals below its h_min, and stamps rejected as future or stale
-        (the clock assumption of ``stamp: header``).
+        RR order and persistence errors (the protocol, shared by every certificate), delays
+        above ``max_delay_s``, and stamps rejected as future or stale (the clock assumption
+        of ``stamp: header``). Intervals, merges and delays outside every covering
+        certificate are violations.
         """
         status = self.status
         return {'order_errors': status.order_errors,
                 'persistence_errors': status.persistence_errors,
                 'delay_warnings': status.delay_warnings,
-                'short_intervals': status.short_intervals,
                 'future_stamps': status.future_stamps, 'stale_stamps': status.stale_stamps}
 
     def as_dict(self) -> dict[str, object]:
@@ -261,8 +293,8 @@ class LoopReplay:
             'warn_s': seconds(status.warn_ns),
             'method': self.plan.method,
             'verified': self.plan.verified,
-            # What the discrete certificate (issue 11) adds to the check: shorter intervals
-            # and longer delays latch WARN (null where the certificate has none).
+            # The best certificate's range (null where it has none); every certificate is
+            # in 'certificates', those covering the end of the bag in 'covered_by'.
             'h_min_s': self.plan.h_min_s,
             'mad_s': self.plan.mad_s,
             'delta': self.plan.delta,
@@ -290,6 +322,10 @@ class LoopReplay:
             'persistence_errors': status.persistence_errors,
             'delay_warnings': status.delay_warnings,
             'short_intervals': status.short_intervals,
+            'merge_violations': status.merge_violations,
+            'delay_violations': status.delay_violations,
+            'certificates': self.certificates(),
+            'covered_by': list(status.covered_by),
             'future_stamps': status.future_stamps,
             'stale_stamps': status.stale_stamps,
             'end_of_bag': self.end_of_bag,
