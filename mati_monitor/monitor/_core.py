@@ -524,15 +524,9 @@ class LoopMonitor:
         return self._level_events(events)
 
     def deadline_ns(self) -> int | None:
-        """First time at which :meth:`check_deadline` would report a silence.
-
-        Returns
-        -------
-        int or None
-            ``min(newest stamp, its receive time) + mati_ns + 1`` (the silence must exceed
-            the MATI), or None before any stamp and after the current silence has been
-            reported.
-        """
+        """First time at which :meth:`check_deadline` would report a silence: ``min(newest
+        stamp, its receive time) + mati_ns + 1`` (a silence must exceed the MATI of the
+        covering certificates); None before any stamp and once the silence is reported."""
         newest = self.seq.newest
         if newest is None or self.intervals.silence_for == newest:
             return None
