@@ -8,7 +8,9 @@ For a family of :mod:`mati_monitor.certify.discrete._families` and an interval r
    condition :math:`\preceq t\,w(h)\,I` (:math:`w(h) = h` for the jump conditions, i.e. the
    margin is taken after dividing by :math:`h`, NOTES 1.7), minimising :math:`t`; the
    solver's status is checked here and :math:`t \le -` :data:`SDP_MARGIN` is required;
-3. recheck in numpy from the returned, symmetrised :math:`P_i` alone: on each cell
+3. recheck in numpy from the returned, symmetrised :math:`P_i` alone (and the family's
+   extra nonnegative scalars, e.g. the S-procedure multipliers of
+   :class:`~mati_monitor.certify.discrete._tod.TodFamily`, checked :math:`\ge 0`): on each cell
    :math:`\max_{\text{corners}}\lambda_{\max} + \text{interpolation bound} +
    \text{float allowance} < 0`, and :math:`\lambda_{\min}(P_i) >` :data:`P_MIN_REL`
    :math:`\lambda_{\max}(P_i)`;
@@ -17,6 +19,11 @@ For a family of :mod:`mati_monitor.certify.discrete._families` and an interval r
 
 :func:`recheck` repeats step 3 for given :math:`P_i` and cells, e.g. for a stored
 certificate or a tampered one.
+
+A family may have fewer matrices than modes (``p_count``, default ``modes``: TOD has one common
+P and one condition per node) and ``extra_vars`` nonnegative scalar decision variables (default
+0) entering its conditions linearly through ``extra_images(mode, h)``; its ``condition`` and
+``allowance`` then take them as a last argument, and its ``penalty`` must hold for any values.
 """
 
 import math
@@ -79,6 +86,8 @@ class Proof:
         The last solver status, or why the proof stopped.
     seconds : float
         Wall time.
+    extra : tuple of float
+        The family's extra nonnegative scalars that were checked (empty if it has none).
     """
 
     ok: bool
@@ -91,6 +100,27 @@ class Proof:
     worst: float
     status: str
     seconds: float
+    extra: tuple = field(default=(), repr=False)
+
+
+def _p_count(family) -> int:
+    return getattr(family, 'p_count', family.modes)
+
+
+def _extra_count(family) -> int:
+    return getattr(family, 'extra_vars', 0)
+
+
+def _condition(family, ps, extra, mode: int, mat: np.ndarray, h: float) -> np.ndarray:
+    if _extra_count(family):
+        return family.condition(ps, mode, mat, h, extra)
+    return family.condition(ps, mode, mat, h)
+
+
+def _allowance(family, norms, extra, mode: int, mat: np.ndarray, h: float) -> float:
+    if _extra_count(family):
+        return family.allowance(norms, mode, mat, h, extra)
+    return family.allowance(norms, mode, mat, h)
 
 
 def _corner_keys(family, cells) -> list[tuple[int, int, float, float]]:
@@ -123,12 +153,13 @@ def _basis(n: int) -> np.ndarray:
 
 def _solve_sdp(family, keys, mats):
     """Solve the corner SDP with Clarabel directly (cvxpy's compile of 1000+ small LMIs
-    took longer than the solve); variables: the upper triangles of the P_i, then t."""
-    n, modes = family.n, family.modes
+    took longer than the solve); variables: the upper triangles of the P_i, the family's
+    extra scalars, then t."""
+    n, modes, n_extra = family.n, _p_count(family), _extra_count(family)
     rows, cols, scale = _svec_index(n)
     nb = len(rows)
     basis = _basis(n)
-    n_var = modes * nb + 1
+    n_var = modes * nb + n_extra + 1
     eye_vec = scale * (rows == cols)
     blocks_a, blocks_b = [], []
     svec_p = np.diag(scale)                      # svec(P_m) as a function of its entries
@@ -146,36 +177,47 @@ def _solve_sdp(family, keys, mats):
         a = np.zeros((nb, n_var))
         for m, img in family.images(mode, mats[key], h, basis).items():
             a[:, m * nb:(m + 1) * nb] += (img[:, rows, cols] * scale).T
+        for k, img in (family.extra_images(mode, h).items() if n_extra else ()):
+            a[:, modes * nb + k] += img[rows, cols] * scale
         a[:, -1] = -family.weight(h) * eye_vec   # s = t w I - condition >= 0
         blocks_a.append(a)
         blocks_b.append(np.zeros(nb))
+    cones = [clarabel.PSDTriangleConeT(n)] * (2 * modes + len(keys))
+    if n_extra:
+        a = np.zeros((n_extra, n_var))
+        a[:, modes * nb:modes * nb + n_extra] = -np.eye(n_extra)   # s = extra >= 0
+        blocks_a.append(a)
+        blocks_b.append(np.zeros(n_extra))
+        cones.append(clarabel.NonnegativeConeT(n_extra))
     a_mat = sparse.csc_matrix(np.vstack(blocks_a))
     b_vec = np.concatenate(blocks_b)
     q = np.zeros(n_var)
     q[-1] = 1.0
-    cones = [clarabel.PSDTriangleConeT(n)] * (2 * modes + len(keys))
     settings = clarabel.DefaultSettings()
     settings.verbose = False
     try:
         sol = clarabel.DefaultSolver(sparse.csc_matrix((n_var, n_var)), q, a_mat, b_vec,
                                      cones, settings).solve()
     except Exception as exc:  # noqa: BLE001 - any solver failure is a failed proof
-        return None, f'solver_error: {exc}'
+        return None, (), f'solver_error: {exc}'
     status = str(sol.status)
     if status not in ('Solved', 'AlmostSolved'):
-        return None, status
+        return None, (), status
     z = np.asarray(sol.x, dtype=float)
     if not np.all(np.isfinite(z)):
-        return None, f'{status}: non-finite solution'
+        return None, (), f'{status}: non-finite solution'
     if z[-1] > -SDP_MARGIN:
-        return None, f'{status}: margin {-float(z[-1]):.3g} < {SDP_MARGIN:g}'
+        return None, (), f'{status}: margin {-float(z[-1]):.3g} < {SDP_MARGIN:g}'
     out = []
     for m in range(modes):
         p = np.zeros((n, n))
         p[rows, cols] = z[m * nb:(m + 1) * nb]
         p[cols, rows] = z[m * nb:(m + 1) * nb]
         out.append(p)
-    return out, status
+    # The solver's slightly negative values (interior point) are taken as 0; the recheck
+    # sees the values actually used.
+    extra = tuple(max(float(v), 0.0) for v in z[modes * nb:modes * nb + n_extra])
+    return out, extra, status
 
 
 def _p_norms(ps) -> list[float] | None:
@@ -190,7 +232,7 @@ def _p_norms(ps) -> list[float] | None:
     return norms
 
 
-def _cell_bounds(family, ps, norms, cells, mats) -> tuple[np.ndarray, np.ndarray]:
+def _cell_bounds(family, ps, norms, cells, mats, extra=()) -> tuple[np.ndarray, np.ndarray]:
     """Return per cell (rigorous bound of lambda_max on the cell, worst corner value)."""
     corner_val: dict = {}
     bounds = np.empty(len(cells))
@@ -202,12 +244,13 @@ def _cell_bounds(family, ps, norms, cells, mats) -> tuple[np.ndarray, np.ndarray
                 key = (mode,) + corner
                 if key not in corner_val:
                     h = corner[1]
-                    cond = family.condition(ps, mode, mats[key], h)
+                    cond = _condition(family, ps, extra, mode, mats[key], h)
                     if not np.all(np.isfinite(cond)):
                         corner_val[key] = np.inf  # a NaN must fail, never pass
                     else:
                         corner_val[key] = (float(np.linalg.eigvalsh(cond)[-1])
-                                           + family.allowance(norms, mode, mats[key], h))
+                                           + _allowance(family, norms, extra, mode,
+                                                        mats[key], h))
                 worst_corner = max(worst_corner, corner_val[key])
                 worst = max(worst, corner_val[key] + family.penalty(norms, mode, cell, ps))
         bounds[idx] = worst
@@ -222,7 +265,7 @@ def _evaluate(family, keys, mats) -> None:
             mats[key] = family.evaluate(mode, piece, h, s)
 
 
-def recheck(family, ps, cells) -> tuple[bool, float]:
+def recheck(family, ps, cells, extra=()) -> tuple[bool, float]:
     """Recheck given P_i on given cells (numpy only); return (ok, worst cell bound).
 
     Parameters
@@ -233,14 +276,23 @@ def recheck(family, ps, cells) -> tuple[bool, float]:
         One P per mode (symmetrised here).
     cells : sequence of Cell
         Cells that cover the certified range.
+    extra : sequence of float
+        The family's extra scalars (``extra_vars`` of them, each finite and >= 0).
     """
     ps = [0.5 * (np.asarray(p, dtype=float) + np.asarray(p, dtype=float).T) for p in ps]
     norms = _p_norms(ps)
-    if norms is None or len(ps) != family.modes:
+    if norms is None or len(ps) != _p_count(family):
+        return False, np.inf
+    try:
+        extra = tuple(float(v) for v in extra)
+    except (TypeError, ValueError):
+        return False, np.inf
+    if len(extra) != _extra_count(family) or \
+            not all(math.isfinite(v) and v >= 0.0 for v in extra):
         return False, np.inf
     mats: dict = {}
     _evaluate(family, _corner_keys(family, cells), mats)
-    bounds, _ = _cell_bounds(family, ps, norms, list(cells), mats)
+    bounds, _ = _cell_bounds(family, ps, norms, list(cells), mats, extra)
     worst = float(bounds.max())
     return bool(worst < 0.0), worst
 
@@ -346,6 +398,7 @@ def prove_family(family, h_lo: float, h_hi: float, *, initial_cells: int = INITI
     mats: dict = {}
     status, worst, rounds = 'not_run', np.inf, 0
     ps_out: tuple = ()
+    extra_out: tuple = ()
     while True:
         keys = _corner_keys(family, cells)
         if len(keys) > max_lmis:
@@ -355,7 +408,7 @@ def prove_family(family, h_lo: float, h_hi: float, *, initial_cells: int = INITI
             status = f'round cap reached ({max_rounds})'
             break
         _evaluate(family, keys, mats)
-        ps, status = _solve_sdp(family, keys, mats)
+        ps, extra, status = _solve_sdp(family, keys, mats)
         rounds += 1
         if ps is None:
             break
@@ -363,16 +416,16 @@ def prove_family(family, h_lo: float, h_hi: float, *, initial_cells: int = INITI
         if norms is None:
             status = 'P not positive definite with margin'
             break
-        ps_out = tuple(ps)
-        bounds, corners = _cell_bounds(family, ps, norms, cells, mats)
+        ps_out, extra_out = tuple(ps), extra
+        bounds, corners = _cell_bounds(family, ps, norms, cells, mats, extra)
         worst = float(bounds.max())
         if worst < 0.0:
             return Proof(True, h_lo, h_hi, ps_out, tuple(cells), len(keys), rounds, worst,
-                         status, time.monotonic() - start)
+                         status, time.monotonic() - start, extra_out)
         new_cells = []
         for cell, bound, corner in zip(cells, bounds, corners, strict=False):
             new_cells.extend(_split(family, norms, cell, corner, bound) if bound >= 0.0
                              else (cell,))
         cells = new_cells
     return Proof(False, h_lo, h_hi, ps_out, tuple(cells), len(_corner_keys(family, cells)),
-                 rounds, worst, status, time.monotonic() - start)
+                 rounds, worst, status, time.monotonic() - start, extra_out)
