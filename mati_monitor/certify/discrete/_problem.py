@@ -13,9 +13,13 @@ sequence in that range (Donkers et al. 2011; Fujioka 2009). Supported here:
   a projection, so the certificate needs :math:`h_{\min} > 0`);
 - sampled data with a delay :math:`0 \le d \le \min(h, d_{\max})` on the lifted state
   :math:`(x_k, \hat y_{k-1})`, :math:`h \in [h_{\min}, h_{\max}]`; one point per MAD of
-  ``mad_s`` (a MATI-MAD trade-off curve).
+  ``mad_s`` (a MATI-MAD trade-off curve);
+- TOD, :math:`h \in [h_{\min}, h_{\max}]`, one common :math:`P` and S-procedure multipliers
+  (:mod:`mati_monitor.certify.discrete._tod`); its search's upper bound is a constant interval
+  with a non-decaying TOD trajectory (:func:`~mati_monitor.certify.discrete._tod.
+  tod_upper_bound`), its default :math:`h_{\min}` the round-robin one of the same loop.
 
-TOD, persistent N and custom protocols raise :class:`DiscreteNotSupportedError` (the caller
+Persistent N and custom protocols raise :class:`DiscreteNotSupportedError` (the caller
 keeps the paper's method); so do polynomial loops.
 
 The proof (:mod:`mati_monitor.certify.discrete._proof`) is over the continuum of intervals
@@ -55,15 +59,18 @@ from mati_monitor.certify._point import Verified
 from mati_monitor.certify.discrete._expm_bounds import single_blas_thread
 from mati_monitor.certify.discrete._families import DelayFamily, RoundRobinFamily, SampledFamily
 from mati_monitor.certify.discrete._proof import Proof, covers, prove_family, recheck
+from mati_monitor.certify.discrete._tod import TodFamily, tod_upper_bound
 from mati_monitor.errors import CertificationError
 
 __all__ = ['DiscreteNotSupportedError', 'DiscretePoint', 'DiscreteResult', 'DiscreteProblem',
            'certify_discrete', 'constant_interval_limit', 'networked_signal_map',
            'H_MIN_FRACTION', 'SEARCH_REL_TOL', 'SEARCH_MAX_TRIALS']
 
-#: Default h_min (round robin, and sampled data with a delay) as a fraction of the
+#: Default h_min (round robin, TOD, and sampled data with a delay) as a fraction of the
 #: constant-interval limit, which is known before the search: 1/64 gives 1.03 ms for the
 #: batch reactor with RR (issue 11's target uses 1 ms), and costs the MATI nothing measurable.
+#: TOD has no such limit; it takes the round-robin limit of the same loop (a scale, not a
+#: bound of TOD): Example 2, 1.035 s / 64 = 16.2 ms.
 H_MIN_FRACTION = 1.0 / 64.0
 #: The bisection on h_max stops when the gap between proven and unproven is below this
 #: fraction of the proven value (the reported MATI is the proven end, never the other).
@@ -135,12 +142,13 @@ class DiscreteResult:
     Attributes
     ----------
     protocol : str
-        ``'sampled-data'`` or ``'RR'``.
+        ``'sampled-data'``, ``'RR'`` or ``'TOD'``.
     rr_order : tuple of int or None
         The round-robin order certified.
     limit_s : float or None
         The constant-interval limit (an upper bound of every MATI; None if none was found
-        below the scan's range).
+        below the scan's range). For TOD a constant interval with a non-decaying TOD
+        trajectory (also an upper bound of every TOD certificate).
     points : tuple of DiscretePoint
         One per MAD, in the order asked.
     method : str
@@ -202,7 +210,7 @@ class DiscreteProblem:
     Raises
     ------
     DiscreteNotSupportedError
-        For polynomial loops and protocols other than sampled data and RR.
+        For polynomial loops and protocols other than sampled data, RR and TOD.
     """
 
     def __init__(self, model: Model, rr_order=None) -> None:
@@ -213,12 +221,12 @@ class DiscreteProblem:
         l_nodes = len(model.nodes)
         if name == 'sampled-data' or (l_nodes == 1 and name in ('TOD', 'RR')):
             self.protocol = 'sampled-data'
-        elif name == 'RR':
-            self.protocol = 'RR'
+        elif name in ('RR', 'TOD'):
+            self.protocol = name
         else:
             raise DiscreteNotSupportedError(
                 f'{model.name}: protocol {name} is not supported by the discrete method '
-                "(sampled-data and RR are); the paper's method applies")
+                "(sampled-data, RR and TOD are); the paper's method applies")
         self.model = model
         ncs = model.loop
         self.n_x = ncs.n_x
@@ -226,34 +234,62 @@ class DiscreteProblem:
         self.omega = power_of_two_near(float(np.linalg.norm(abar, 2)))
         self.abar = abar / self.omega           # exact: omega is a power of two
         self.rr_order = None
-        if self.protocol == 'RR':
+        self._order = None
+        if self.protocol in ('RR', 'TOD'):
             order = tuple(range(l_nodes)) if rr_order is None else tuple(rr_order)
             if sorted(order) != list(range(l_nodes)):
                 raise DiscreteNotSupportedError(
                     f'{model.name}: rr_order {order!r} must list each of the {l_nodes} nodes '
                     'once')
-            self.rr_order = order
+            self.rr_order = order if self.protocol == 'RR' else None
+            self._order = order     # TOD: the RR order whose limit scales the default h_min
         self._limit: float | None = None
 
     # -- maps at a constant interval ------------------------------------------------------
     def cycle_map(self, h: float) -> np.ndarray:
-        """Return the map of one protocol cycle at the constant interval ``h`` (program unit)."""
+        """Return the map of one protocol cycle at the constant interval ``h`` (program unit).
+
+        TOD: the round-robin cycle in ascending order (TOD is not linear at a constant
+        interval; this map only scales TOD's default h_min, :func:`rr_limit`).
+        """
         flow = expm(self.abar * h)
         if self.protocol == 'sampled-data':
             return flow[:self.n_x, :self.n_x]
-        fam = RoundRobinFamily(self.abar, self.n_x, self.model.nodes, self.rr_order)
+        fam = RoundRobinFamily(self.abar, self.n_x, self.model.nodes, self._order)
         out = np.eye(flow.shape[0])
         for reset in fam.resets:
             out = reset @ flow @ out
         return out
 
+    def rr_limit(self) -> float | None:
+        """Return the constant-interval limit of :meth:`cycle_map` in the program unit."""
+        with single_blas_thread():
+            return _first_unstable(lambda h: max(abs(np.linalg.eigvals(
+                self.cycle_map(h)))) - 1.0)
+
     def limit(self) -> float | None:
-        """Return the constant-interval limit in the program unit (cached)."""
+        """Return the search's upper bound in the program unit (cached).
+
+        The constant-interval limit (sampled data, RR); for TOD a constant interval with a
+        non-decaying TOD trajectory (:func:`~mati_monitor.certify.discrete._tod.
+        tod_upper_bound`): the RR limit and the scan range bound nothing under TOD.
+        """
         if self._limit is None:
-            with single_blas_thread():
-                self._limit = _first_unstable(lambda h: max(abs(np.linalg.eigvals(
-                    self.cycle_map(h)))) - 1.0)
+            if self.protocol == 'TOD':
+                with single_blas_thread():
+                    self._limit = tod_upper_bound(self.abar, self.n_x, self.model.nodes)
+            else:
+                self._limit = self.rr_limit()
         return self._limit
+
+    def h_min_scale(self) -> float:
+        """Return what :data:`H_MIN_FRACTION` multiplies for the default h_min (program unit).
+
+        The search's upper bound, but for TOD the RR limit of the same loop (TOD's own bound
+        can be far above its MATI; the RR scale keeps the default of the two protocols equal).
+        """
+        lim = self.rr_limit() if self.protocol == 'TOD' else self.limit()
+        return lim if lim is not None else LIMIT_RANGE
 
     # -- families and proofs ----------------------------------------------------------------
     def family(self, mad: float, h_top: float, lifted: bool = False):
@@ -268,6 +304,8 @@ class DiscreteProblem:
                 'sampled data only')
         if self.protocol == 'RR':
             return RoundRobinFamily(self.abar, self.n_x, self.model.nodes, self.rr_order)
+        if self.protocol == 'TOD':
+            return TodFamily(self.abar, self.n_x, self.model.nodes)
         if mad == 0.0 and not lifted:
             return SampledFamily(self.abar, self.n_x, h_top)
         ncs = self.model.loop
@@ -291,7 +329,8 @@ class DiscreteProblem:
 
         The cells must cover the whole region the point claims (:func:`claimed_region`) in
         this problem's time unit, and the condition must hold on every cell with the margins
-        of :func:`mati_monitor.certify.discrete.recheck`.
+        of :func:`mati_monitor.certify.discrete.recheck` (TOD: with the stored multipliers
+        ``'mu'``, each >= 0).
         """
         cert = point.certificate
         if not cert or point.verified is Verified.FAILED or not point.mati_s > 0.0:
@@ -304,13 +343,14 @@ class DiscreteProblem:
             fam = self.family(point.mad_s * self.omega, point.mati_s * self.omega)
             cells = [Cell(int(c[0]), *map(float, c[1:])) for c in cert['cells']]
             ps = [np.asarray(p, dtype=float) for p in cert['P']]
+            extra = [float(v) for v in cert.get('mu', ())]
         except (KeyError, TypeError, ValueError, IndexError):
             return False
         if not cells or any(p.shape != (fam.n, fam.n) for p in ps) or \
                 not covers(cells, self.claimed_region(fam, point)):
             return False
         with single_blas_thread():
-            ok, _ = recheck(fam, ps, cells)
+            ok, _ = recheck(fam, ps, cells, extra)
         return ok
 
     def claimed_region(self, fam, point: DiscretePoint) -> dict:
@@ -354,9 +394,10 @@ def constant_interval_limit(model: Model, rr_order=None) -> float | None:
     """Return the constant-interval stability limit in seconds (None if beyond the scan).
 
     The smallest constant interval at which the spectral radius of the protocol cycle's map
-    reaches 1 (sampled data: :math:`\\Phi(h)`; RR: the product over one round). Every MATI
-    certified for a range containing it would be wrong. A float computation, used as the
-    search's upper bound and as a test oracle, not as a certificate.
+    reaches 1 (sampled data: :math:`\\Phi(h)`; RR: the product over one round); for TOD a
+    constant interval with a non-decaying TOD trajectory (not necessarily the smallest).
+    Every MATI certified for a range containing it would be wrong. A float computation, used
+    as the search's upper bound and as a test oracle, not as a certificate.
     """
     prob = DiscreteProblem(model, rr_order)
     lim = prob.limit()
@@ -413,6 +454,8 @@ def _point(prob: DiscreteProblem, mad_s: float, h_min_s: float, upper_s: float,
     cert = {'P': [p.tolist() for p in proof.ps],
             'cells': [[c.piece, c.h0, c.h1, c.s0, c.s1] for c in proof.cells],
             'time_scale': prob.omega}
+    if proof.extra:
+        cert['mu'] = list(proof.extra)      # TOD's multipliers, rechecked with P
     return DiscretePoint(mad_s, h, h_min_s, Verified.NUMERIC, proof.lmis, proof.rounds,
                          time.monotonic() - start, proof.status, cert)
 
@@ -424,12 +467,13 @@ def certify_discrete(model: Model, *, mad_s=(0.0,), h_min_s: float | None = None
     Parameters
     ----------
     model : Model
-        A linear loop with protocol sampled-data or RR.
+        A linear loop with protocol sampled-data, RR or TOD.
     mad_s : sequence of float
-        Maximum allowable delays, one point each (sampled data; RR takes only 0).
+        Maximum allowable delays, one point each (sampled data; RR and TOD take only 0).
     h_min_s : float, optional
         Smallest interval certified. Default: 0 for sampled data without delay,
-        ``H_MIN_FRACTION`` times the constant-interval limit otherwise.
+        ``H_MIN_FRACTION`` times the constant-interval limit otherwise (TOD: the RR limit of
+        the same loop, :meth:`DiscreteProblem.h_min_scale`).
     rr_order : sequence of int, optional
         Round-robin order (default ascending).
     max_trials : int, optional
@@ -461,9 +505,9 @@ def _certify(model, mad_s, h_min_s, rr_order, max_trials) -> DiscreteResult:
         if not math.isfinite(mad) or mad < 0.0:
             raise DiscreteNotSupportedError(f'{model.name}: mad values must be >= 0, found '
                                             f'{mad!r}')
-        needs_min = prob.protocol == 'RR' or mad > 0.0
-        h_min = (h_min_s if h_min_s is not None else upper_s * H_MIN_FRACTION) \
-            if needs_min else 0.0
+        needs_min = prob.protocol in ('RR', 'TOD') or mad > 0.0
+        h_min = (h_min_s if h_min_s is not None else
+                 prob.h_min_scale() / prob.omega * H_MIN_FRACTION) if needs_min else 0.0
         if isinstance(max_trials, bool) or not isinstance(max_trials, int) or max_trials < 0:
             raise DiscreteNotSupportedError(f'{model.name}: max_trials must be an integer '
                                             f'>= 0, found {max_trials!r}')
