@@ -11,8 +11,9 @@ import numpy as np
 import pytest
 from scipy.linalg import expm
 
-from mati_monitor.certify._model import load_model
+from mati_monitor.certify._model import load_model, with_protocol
 from mati_monitor.certify._point import Verified
+from mati_monitor.certify._protocol import persistent as persistent_protocol
 from mati_monitor.certify.discrete._expm_bounds import single_blas_thread
 from mati_monitor.certify.discrete._problem import (
     DiscreteNotSupportedError,
@@ -232,8 +233,10 @@ def test_batch_reactor_rr_above_the_limit_is_not_proven():
 
 
 def test_unsupported_protocols_refuse():
-    with pytest.raises(DiscreteNotSupportedError, match='TOD is not supported'):
-        DiscreteProblem(_model('example2_tod'))
+    # TOD is supported (test_discrete_tod); persistent N is not.
+    persistent = with_protocol(_model('example2_rr'), persistent_protocol(3, 2))
+    with pytest.raises(DiscreteNotSupportedError, match='persistent is not supported'):
+        DiscreteProblem(persistent)
     with pytest.raises(DiscreteNotSupportedError, match='linear'):
         DiscreteProblem(_model('example1'))
     with pytest.raises(DiscreteNotSupportedError, match='sampled data only'):

@@ -20,8 +20,12 @@ def discrete_lines(result, origin: str | None = None) -> list[str]:
     limit = 'none below the scan' if result.limit_s is None else \
         f'{format_down(result.limit_s, 6)} s'
     src = f'; certificate {origin}' if origin else ''
+    # TOD has no constant-interval limit: its search bound is a constant interval with a
+    # TOD orbit that does not decay (discrete._tod).
+    what = 'upper bound (a non-decaying TOD orbit at a constant interval)' \
+        if result.protocol == 'TOD' else 'constant-interval limit'
     lines = [f'discrete method (exact discretisation, {result.protocol}{order}): '
-             f'constant-interval limit {limit}{src}']
+             f'{what} {limit}{src}']
     cols = ('MAD', 'tau discrete', 'h_min', 'verified', 'grid', 'seconds')
     rows = [(format_down(p.mad_s) if p.mad_s else '0',
              format_down(p.mati_s) if p.mati_s > 0.0 else 'none',
@@ -34,6 +38,8 @@ def discrete_lines(result, origin: str | None = None) -> list[str]:
     # sampled data (with or without delay) with one common P.
     lyapunov = ('a periodic quadratic Lyapunov function of the sampled loop, one P per '
                 'position in the order' if result.protocol == 'RR' else
+                'a common quadratic Lyapunov function of the sampled loop, S-procedure on '
+                'the node with the largest error sending' if result.protocol == 'TOD' else
                 'a common quadratic Lyapunov function of the sampled loop')
     lines.append('discrete: every interval sequence with h_min <= h_k <= tau and delays '
                  '0 <= d_k <= min(h_k, MAD) keeps the loop exponentially stable '

@@ -67,12 +67,15 @@ def certify_inputs(certify: dict, where: str) -> tuple[CertifyMethod, float | No
     return method, h_min, tuple(mads), trials
 
 
-def discrete_support(model) -> str | None:
+def discrete_support(model, method: 'CertifyMethod | None' = None) -> str | None:
     """Why the discrete method does not apply to a model (None: it applies).
 
     It covers linear loops under sampled data (also one node under RR or TOD, which is sampled
     data) and round robin (:class:`mati_monitor.certify.discrete.DiscreteProblem`); TOD with
-    several nodes, persistent N, custom protocols and polynomial loops keep the paper's method.
+    several nodes only when asked for (``method``, default the model's ``certify.method``, is
+    ``discrete``): its certificate needs an h_min that the paper's does not, and ``best`` would
+    make it the monitored one. Persistent N, custom protocols and polynomial loops keep the
+    paper's method.
     """
     if model.kind != 'linear':
         return "polynomial loops keep the paper's method (SOS)"
@@ -80,7 +83,14 @@ def discrete_support(model) -> str | None:
     if name == 'sampled-data' or (len(model.nodes) == 1 and name in ('TOD', 'RR')) or \
             name == 'RR':
         return None
-    return f'protocol {name} is not covered by the discrete method (sampled-data and RR are)'
+    method = model.method if method is None else CertifyMethod(method)
+    if name == 'TOD':
+        if method is CertifyMethod.DISCRETE:
+            return None
+        return ('protocol TOD is covered by the discrete method only with certify.method '
+                "discrete (--method discrete); best keeps the paper's method")
+    return (f'protocol {name} is not covered by the discrete method (sampled-data, RR and, '
+            'with method discrete, TOD are)')
 
 
 def with_certify_inputs(model, method: 'CertifyMethod | str | None' = None,
@@ -99,7 +109,7 @@ def with_certify_inputs(model, method: 'CertifyMethod | str | None' = None,
     method = model.method if method is None else CertifyMethod(method)
     h_min_s = model.h_min_s if h_min_s is None else float(h_min_s)
     mad_s = model.mad_s if mad_s is None else tuple(float(d) for d in mad_s)
-    reason = discrete_support(model)
+    reason = discrete_support(model, method)
     where = model.source
     if method is CertifyMethod.DISCRETE and reason is not None:
         raise ModelError(f'{where}: certify.method discrete does not apply: {reason}')
@@ -107,7 +117,8 @@ def with_certify_inputs(model, method: 'CertifyMethod | str | None' = None,
         if method is CertifyMethod.PAPER:
             raise ModelError(f"{where}: certify.mad > 0 needs the discrete method (the paper's "
                              'method certifies no delay); use method best or discrete')
-        if reason is not None or model.protocol.name == 'RR' and len(model.nodes) > 1:
+        if reason is not None or model.protocol.name in ('RR', 'TOD') and \
+                len(model.nodes) > 1:
             raise ModelError(f'{where}: certify.mad > 0: delays are certified by the discrete '
                              'method for linear sampled-data loops only')
     max_trials = model.max_trials if max_trials is None else int(max_trials)

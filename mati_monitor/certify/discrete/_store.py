@@ -2,10 +2,11 @@
 
 :func:`load_or_certify_discrete` keeps the result of
 :func:`mati_monitor.certify.discrete.certify_discrete` in the certificate cache, keyed by the
-model digest and the method's inputs (``h_min``, the ``mad`` list, the round-robin order). A
-cached file is used only after every claimed point passed
+model digest (which covers the protocol) and the method's inputs (``h_min``, the ``mad`` list,
+the round-robin order). A cached file is used only after every claimed point passed
 :meth:`~mati_monitor.certify.discrete.DiscreteProblem.recheck` from its stored P and cells
-(the cells must cover the claimed region); a damaged file, another model or inputs, or a
+(the cells must cover the claimed region; TOD's multipliers are stored with P and rechecked
+too); a damaged file, another model or inputs, or a
 failed recheck recomputes the whole result. Which certificate a loop is monitored against is
 decided in :mod:`mati_monitor.certify._select`, not here.
 """
@@ -149,6 +150,8 @@ def recheck_result(model: Model, inputs: DiscreteInputs, data: Any) -> DiscreteR
     if tuple(p.mad_s for p in result.points) != inputs.mad_s:
         return None
     problem = DiscreteProblem(model, inputs.rr_order)
+    if result.protocol != problem.protocol:
+        return None     # the digest covers the protocol; this keeps a TOD P off an RR loop
     for point in result.points:
         if point.verified is Verified.FAILED:
             if point.mati_s != 0.0:
