@@ -180,7 +180,21 @@ def test_tod_needs_method_discrete(tod_model):
     with pytest.raises(ModelError, match='sampled-data loops only'):
         with_certify_inputs(tod_model, 'discrete', mad_s=(0.1,))
     with pytest.raises(DiscreteNotSupportedError, match='sampled data only'):
-        certify_discrete(tod_model, mad_s=(0.1,), max_trials=0)
+        DiscreteProblem(tod_model).family(0.1, 1.0)
+
+
+def test_plan_monitors_it_with_method_discrete(tmp_path):
+    # With method discrete the plan monitors the TOD certificate: its MATI and its h_min
+    # (TOD itself stays assumed). max_trials 0: the ladder's first proof suffices here.
+    from test_discrete_integration import _loop, _model_copy
+
+    from mati_monitor.plan import monitor_for, plan_loop
+    logs = []
+    path = _model_copy(tmp_path, 'example2_tod', ['method: discrete', 'max_trials: 0'])
+    plan = plan_loop(_loop(path), log=logs.append)
+    assert plan.method == 'discrete' and plan.mati_s > 0.2 and plan.mad_s is None
+    assert monitor_for(plan).settings.h_min_ns == 16_173_128
+    assert any('protocol TOD: assumed' in line for line in logs)
 
 
 # -- the loop, simulated -----------------------------------------------------------------
