@@ -250,7 +250,7 @@ class DiscreteProblem:
         """Return the map of one protocol cycle at the constant interval ``h`` (program unit).
 
         TOD: the round-robin cycle in ascending order (TOD is not linear at a constant
-        interval; this map only scales TOD's default h_min, :func:`rr_limit`).
+        interval; this map only scales TOD's default h_min, :meth:`cycle_limit`).
         """
         flow = expm(self.abar * h)
         if self.protocol == 'sampled-data':
@@ -261,8 +261,8 @@ class DiscreteProblem:
             out = reset @ flow @ out
         return out
 
-    def rr_limit(self) -> float | None:
-        """Return the constant-interval limit of :meth:`cycle_map` in the program unit."""
+    def cycle_limit(self) -> float | None:
+        """Return the first constant interval where :meth:`cycle_map` reaches spectral radius 1."""
         with single_blas_thread():
             return _first_unstable(lambda h: max(abs(np.linalg.eigvals(
                 self.cycle_map(h)))) - 1.0)
@@ -279,7 +279,7 @@ class DiscreteProblem:
                 with single_blas_thread():
                     self._limit = tod_upper_bound(self.abar, self.n_x, self.model.nodes)
             else:
-                self._limit = self.rr_limit()
+                self._limit = self.cycle_limit()
         return self._limit
 
     def h_min_scale(self) -> float:
@@ -288,7 +288,7 @@ class DiscreteProblem:
         The search's upper bound, but for TOD the RR limit of the same loop (TOD's own bound
         can be far above its MATI; the RR scale keeps the default of the two protocols equal).
         """
-        lim = self.rr_limit() if self.protocol == 'TOD' else self.limit()
+        lim = self.cycle_limit() if self.protocol == 'TOD' else self.limit()
         return lim if lim is not None else LIMIT_RANGE
 
     # -- families and proofs ----------------------------------------------------------------
