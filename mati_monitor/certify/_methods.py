@@ -70,27 +70,20 @@ def certify_inputs(certify: dict, where: str) -> tuple[CertifyMethod, float | No
 def discrete_support(model, method: 'CertifyMethod | None' = None) -> str | None:
     """Why the discrete method does not apply to a model (None: it applies).
 
-    It covers linear loops under sampled data (also one node under RR or TOD, which is sampled
-    data) and round robin (:class:`mati_monitor.certify.discrete.DiscreteProblem`); TOD with
-    several nodes only when asked for (``method``, default the model's ``certify.method``, is
-    ``discrete``): its certificate needs an h_min that the paper's does not, and ``best`` would
-    make it the monitored one. Persistent N, custom protocols and polynomial loops keep the
-    paper's method.
+    It covers linear loops under sampled data, round robin and TOD (the S-procedure, one P;
+    :class:`mati_monitor.certify.discrete.DiscreteProblem`). Its certificates need an h_min
+    the paper's does not; the monitor holds both and judges every transmission against all of
+    them (NOTES 1.8), so ``best`` computes both. ``method`` (default the model's
+    ``certify.method``) is kept for the callers. Persistent N, custom protocols and
+    polynomial loops keep the paper's method.
     """
     if model.kind != 'linear':
         return "polynomial loops keep the paper's method (SOS)"
     name = model.protocol.name
-    if name == 'sampled-data' or (len(model.nodes) == 1 and name in ('TOD', 'RR')) or \
-            name == 'RR':
+    if name in ('sampled-data', 'RR', 'TOD'):
         return None
-    method = model.method if method is None else CertifyMethod(method)
-    if name == 'TOD':
-        if method is CertifyMethod.DISCRETE:
-            return None
-        return ('protocol TOD is covered by the discrete method only with certify.method '
-                "discrete (--method discrete); best keeps the paper's method")
-    return (f'protocol {name} is not covered by the discrete method (sampled-data, RR and, '
-            'with method discrete, TOD are)')
+    return (f'protocol {name} is not covered by the discrete method (sampled-data, RR and '
+            'TOD are)')
 
 
 def with_certify_inputs(model, method: 'CertifyMethod | str | None' = None,

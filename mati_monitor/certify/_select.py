@@ -29,7 +29,8 @@ from mati_monitor.certify._protocol import persistent
 from mati_monitor.errors import CertificationError, ConfigError
 from mati_monitor.units import NS_PER_S, format_ns_down, format_ns_up, ns_ceil, ns_floor
 
-__all__ = ['Method', 'Bound', 'Selection', 'Best', 'certify_loop', 'best_of', 'best_point',
+__all__ = ['Method', 'Bound', 'Selection', 'Best', 'certify_loop', 'bounds_of', 'best_of',
+           'best_point',
            'wanted', 'certified_ns', 'persistence_bounds', 'PERSISTENCE_SPAN', 'PAPER',
            'DISCRETE']
 
@@ -315,27 +316,35 @@ def certify_loop(model: Model, delta: float | None = None, *, rr_order=None,
             result = require(cert, delta)
         except CertificationError as exc:
             paper_error = exc
-    best = best_of(result.improved.mati_s if result is not None else None, discrete)
-    if best is None:
+    bounds = bounds_of(model, result, discrete)
+    if not bounds:
         if paper_error is not None:
             raise paper_error
         raise CertificationError(f'{model.name}: the discrete method proved no MATI '
                                  f'(certify.method {model.method})')
-    bounds = []
-    if best.method is Method.PAPER:
-        bounds.append(_paper_bound(model, result))
-    else:
-        bounds.append(_discrete_bound(model, best.point))
+    persistence = () if result is None else persistence_bounds(
+        model, delta, result.improved.mati_s, use_cache, log)
+    return Selection(bounds, delta if use_paper else None, result, origin, discrete,
+                     discrete_origin, persistence)
+
+
+def bounds_of(model: Model, paper: DeltaResult | None, discrete) -> tuple[Bound, ...]:
+    """Every verified certificate of a loop as a :class:`Bound`, the best first.
+
+    The best is :func:`best_of`'s (the paper's point at one delta and the discrete points);
+    the others follow by MATI. Empty when none is verified.
+    """
+    best = best_of(paper.improved.mati_s if paper is not None else None, discrete)
+    if best is None:
+        return ()
+    bounds = [_paper_bound(model, paper) if best.method is Method.PAPER
+              else _discrete_bound(model, best.point)]
     others = [] if discrete is None else [
         _discrete_bound(model, p) for p in discrete.points
         if p is not best.point and p.verified is not Verified.FAILED and p.mati_s > 0.0]
-    if result is not None and best.method is not Method.PAPER:
-        others.append(_paper_bound(model, result))
-    bounds += sorted(others, key=lambda b: -b.mati_ns)
-    persistence = () if result is None else persistence_bounds(
-        model, delta, result.improved.mati_s, use_cache, log)
-    return Selection(tuple(bounds), delta if use_paper else None, result, origin, discrete,
-                     discrete_origin, persistence)
+    if paper is not None and best.method is not Method.PAPER:
+        others.append(_paper_bound(model, paper))
+    return tuple(bounds + sorted(others, key=lambda b: -b.mati_ns))
 
 
 def persistence_bounds(model: Model, delta: float, own_mati_s: float, use_cache: bool,

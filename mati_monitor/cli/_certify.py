@@ -17,7 +17,7 @@ from pathlib import Path
 
 from mati_monitor.certify import DEFAULT_MAX_TRIALS, discrete_lines
 from mati_monitor.cli._types import integer_at_least, nonnegative_float, positive_float
-from mati_monitor.errors import EXIT_OK, EXIT_USAGE
+from mati_monitor.errors import EXIT_OK, EXIT_USAGE, MatiError
 from mati_monitor.units import format_down, format_up
 
 __all__ = ['add_arguments', 'run', 'format_table', 'positive_float', 'nonnegative_float',
@@ -81,7 +81,34 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--time-budget', action=_Removed, nargs='?', help=argparse.SUPPRESS)
 
 
-def format_table(cert, discrete=None, discrete_origin: str | None = None) -> str:
+def _selection(model, cert, discrete):
+    """The certificates a monitor of this loop holds (at the first delta), best first, and
+    the paper's result at that delta (None without one)."""
+    from mati_monitor.certify import bounds_of, require
+    paper = None
+    if cert.results:
+        try:
+            paper = require(cert, cert.results[0].delta)
+        except MatiError:
+            paper = None
+    return bounds_of(model, paper, discrete), paper
+
+
+def _selection_lines(model, cert, discrete) -> list[str]:
+    if model is None:
+        return []
+    bounds, paper = _selection(model, cert, discrete)
+    if not bounds:
+        return []
+    at = f' (delta {cert.results[0].delta:g})' if paper is not None else ''
+    lines = [f'certificates a monitor of this loop holds{at}, each checked on its own '
+             'hypotheses (a transmission is a violation only outside all that cover it):']
+    lines += [f'  {bound.hypotheses} ({bound.verified})' for bound in bounds]
+    return lines
+
+
+def format_table(cert, discrete=None, discrete_origin: str | None = None,
+                 model=None) -> str:
     """The text report of a certificate: a heading, one row per delta, the claim it makes.
 
     MATIs are rounded down for display, gamma and L up, the improvement down (it says
@@ -109,6 +136,7 @@ def format_table(cert, discrete=None, discrete_origin: str | None = None) -> str
             lines.append(f'V(x) for delta={r.delta:g}: {V}')
     if discrete is not None:
         lines += discrete_lines(discrete, discrete_origin)
+    lines += _selection_lines(model, cert, discrete)
     # The back end says what its certificate proves: UGES for the LMI (Corollary 1), UGAS
     # for SOS (Theorem 1 with a polynomial V, not bounded by a quadratic).
     if cert.results:
@@ -169,6 +197,9 @@ def _json_document(model, cert, origin, discrete, discrete_origin) -> dict:
     if not cert.results and discrete is not None:
         top = best_point(discrete)
         summary['best'] = None if top is None else best_of(None, discrete).as_dict()
+    # What a monitor of the loop holds (at the first delta), best first.
+    summary['certificates'] = [bound.as_dict() for bound in _selection(model, cert,
+                                                                       discrete)[0]]
     return summary
 
 
@@ -222,7 +253,7 @@ def run(args: argparse.Namespace) -> int:
                   indent=1)
         sys.stdout.write('\n')
     elif cert.results or discrete is not None:
-        print(format_table(cert, discrete, discrete_origin))
+        print(format_table(cert, discrete, discrete_origin, model))
         if origin == 'cache' or discrete_origin == 'cache':
             print('(certificate loaded from the cache and checked again; --no-cache '
                   'recomputes it)')
