@@ -5,6 +5,7 @@ import threading
 import time
 
 import pytest
+from diagnostic_msgs.msg import DiagnosticStatus
 
 from ros_harness import Probe, loop_status, next_domain_id, start_node, stop_node, values
 
@@ -175,3 +176,27 @@ def test_publisher_deadline_longer_than_the_mati_is_warned_and_noted(tmp_path):
     assert 'a publisher of /t/x1 offers deadline 0.500000 s > MATI 0.200000 s' in message
     assert '/t/x2 offers' not in message
     assert 'a publisher of /t/x1 offers deadline 0.500000 s > MATI 0.200000 s' in out, out
+
+
+def test_a_silence_after_the_first_message_is_an_error_while_the_loop_waits(tmp_path):
+    # Issue 18 item 4, live: /t/x1 sends once and then nothing for 0.4 s (MATI 0.2 s) while
+    # /t/x2 has not spoken yet; the node reports the silence (it does not wait for /t/x2).
+    path = _fixed(tmp_path, mati=0.2)
+    domain = next_domain_id()
+    proc = start_node(path, domain, tmp_path / 'cache', record='off', status_period=0.05)
+    probe = Probe(domain, TOPICS)
+    try:
+        probe.wait_subscribed()
+        sent = probe.publish('/t/x1')
+        arrival, msg = probe.wait_status(_has('violations', lambda v: int(v) >= 1), timeout=5)
+        kv = values(loop_status(msg, 'lp'))
+        assert loop_status(msg, 'lp').level == DiagnosticStatus.ERROR
+        assert kv['started'] == 'false' and kv['transmissions'] == '1'
+        assert 'silence' in loop_status(msg, 'lp').message
+        # Not before the deadline (on the node's clock it can only come later).
+        assert arrival * 1e9 - sent > 200_000_000
+        probe.publish('/t/x2')
+        probe.wait_status(_has('started', lambda v: v == 'true'), timeout=5)
+    finally:
+        out = _stop(proc, probe)
+    assert 'MATI violated on loop lp: silence' in out, out
