@@ -249,18 +249,17 @@ def test_demo_tod_run_matches_the_schedule(tmp_path):
     run = subprocess.run(command, env=env, capture_output=True, text=True, timeout=180)
     assert run.returncode == 0, run.stdout + run.stderr
     text = run.stdout
-    assert 'certified MATI (example2_tod.yaml, delta 0.1): baseline 0.1399 s' in text
-    assert 'improved 0.2817 s' in text
+    # TOD's discrete certificate (S-procedure, issue 18) is the larger one: 0.5046 s
+    # against the paper's 0.2817 s; the demo draws its schedule around it.
+    assert 'certified MATI (example2_tod.yaml): 0.5046 s (discrete, h_min 0.01618 s' in text
     # Not a terminal: plain progress lines, not a redrawn table.
     progress = [line for line in text.splitlines() if line.startswith('[')]
     assert 2 <= len(progress) <= 8 and '\x1b[' not in text
     assert '=== mati demo summary ===' in text and 'MATCH' in text
     summary = json.loads((out / 'summary.json').read_text())
     assert summary['protocol'] == 'TOD' and summary['interrupted'] is False
-    assert summary['mati_s'] == pytest.approx(0.2817, abs=1e-4)
-    assert summary['baseline_mati_s'] == pytest.approx(0.1399, abs=1e-4)
-    # The schedule is drawn around the MATI the demo certified (solver noise: ~1e-6 s).
-    assert summary['mati_ns'] == pytest.approx(MATI_NS, abs=10_000)
+    assert summary['method'] == 'discrete'
+    assert summary['mati_s'] == pytest.approx(0.5046, abs=1e-4)
     _check_run(out, summary, summary['mati_ns'])
     assert f"{summary['monitor_violations']} reported: MATCH" in text
     assert _own_processes(tmp_path / 'cache') == []
