@@ -1,10 +1,12 @@
 r"""The matrix families of the discrete certificate and their between-grid-point bounds.
 
 A *family* is a map from an interval (and, with delays, a delay) to the matrix of one
-transmission, together with the Lyapunov condition on it and a bound on how much that
-condition can change inside a cell of parameters. :mod:`mati_monitor.certify.discrete._proof`
-solves the conditions at the corners of the cells and proves them on the whole cells with
-these bounds; it knows nothing about the loop.
+transmission along each *edge* of its protocol automaton, together with the Lyapunov condition
+on it and a bound on how much that condition can change inside a cell of parameters. Every
+family has ``states`` (the number of P matrices) and ``edges`` (one condition each, with the P
+indices ``cur`` and ``nxt``); sampled data has one state and one edge.
+:mod:`mati_monitor.certify.discrete._proof` solves the conditions at the corners of the cells
+and proves them on the whole cells with these bounds; it knows nothing about the loop.
 
 Conditions (all in the program's time unit, see :mod:`mati_monitor.certify.discrete._problem`):
 
@@ -13,9 +15,12 @@ Conditions (all in the program's time unit, see :mod:`mati_monitor.certify.discr
   :math:`\Psi(h) = \int_0^1 [I\;0]\bar A e^{\bar A h u}[I;0]\,du`, and
   :math:`Q(h) = (\Phi^\top P\Phi - P)/h = \Psi^\top P + P\Psi + h\Psi^\top P\Psi \prec 0`
   on :math:`[0, h_{\max}]` (:math:`Q(0) = A^\top P + PA`: no minimum interval).
-- :class:`RoundRobinFamily` (Donkers et al. 2011): :math:`M_i(h) = J_{o_i} e^{\bar A h}` and
-  :math:`M_i^\top P_{i+1} M_i - P_i \prec 0` on :math:`[h_{\min}, h_{\max}]`, one
-  :math:`P_i` per position :math:`i` of the round-robin order :math:`o`.
+- :class:`GraphFamily` (a protocol automaton of :mod:`mati_monitor.certify.discrete._graphs`):
+  one condition per edge :math:`k = (c, S, c')`, :math:`M_k(h) = J_S e^{\bar A h}` and
+  :math:`M_k^\top P_{c'} M_k - P_c \prec 0` on :math:`[h_{\min}, h_{\max}]`, one :math:`P_c`
+  per state; :class:`RoundRobinFamily` is its cycle graph (Donkers et al. 2011: one
+  :math:`P_i` per position :math:`i` of the round-robin order :math:`o`, edge
+  :math:`i \to i + 1` sending :math:`o_i`).
 - :class:`DelayFamily` (sampled data with a delay :math:`d \le \min(h, d_{\max})`): on
   :math:`\zeta = (x_k, \hat y_{k-1})` the flow is
   :math:`G = \begin{bmatrix} A - EY & E \\ 0 & 0\end{bmatrix}`, and
@@ -57,8 +62,10 @@ from mati_monitor.certify.discrete._expm_bounds import (
     norm_up,
     phi1,
 )
+from mati_monitor.certify.discrete._graphs import Graph, cycle_graph, single_node_graph
 
-__all__ = ['Cell', 'SampledFamily', 'RoundRobinFamily', 'DelayFamily', 'FLOAT_ALLOWANCE']
+__all__ = ['Cell', 'SampledFamily', 'GraphFamily', 'RoundRobinFamily', 'DelayFamily',
+           'FLOAT_ALLOWANCE']
 
 #: Float-error allowance of a recomputed condition, relative to the norms of its terms: the
 #: products and the symmetric eigenvalue solver err by a few n * eps (n < 50, eps 2.2e-16,
@@ -108,40 +115,39 @@ def _jump_expr(p_next, p_cur, mat: np.ndarray):
 
 
 class _JumpFamily:
-    """Common part of the families with a jump condition M' P_next M - P_cur < 0."""
+    """Common part of the families with a jump condition M' P_nxt M - P_cur < 0 per edge."""
 
     flow_form = False
-    modes = 1
-
-    def next_mode(self, mode: int) -> int:
-        """Return the mode whose P follows ``mode``'s (cyclic)."""
-        return (mode + 1) % self.modes
+    states = 1
+    edges = single_node_graph().edges
 
     def weight(self, h: float) -> float:
         """Return the margin's scale at ``h`` (the jump condition is divided by h)."""
         return h
 
-    def condition(self, ps: list[np.ndarray], mode: int, mat: np.ndarray,
+    def condition(self, ps: list[np.ndarray], edge: int, mat: np.ndarray,
                   h: float) -> np.ndarray:
-        """Return the condition matrix in numpy (symmetrised)."""
-        return _jump(ps[self.next_mode(mode)], ps[mode], mat)
+        """Return the condition matrix of ``edge`` in numpy (symmetrised)."""
+        e = self.edges[edge]
+        return _jump(ps[e.nxt], ps[e.cur], mat)
 
-    def condition_expr(self, ps: list, mode: int, mat: np.ndarray, h: float):
+    def condition_expr(self, ps: list, edge: int, mat: np.ndarray, h: float):
         """Return the condition as a cvxpy expression (affine in the P variables)."""
-        return _jump_expr(ps[self.next_mode(mode)], ps[mode], mat)
+        e = self.edges[edge]
+        return _jump_expr(ps[e.nxt], ps[e.cur], mat)
 
-    def images(self, mode: int, mat: np.ndarray, h: float, basis: np.ndarray) -> dict:
+    def images(self, edge: int, mat: np.ndarray, h: float, basis: np.ndarray) -> dict:
         """Return the condition's images of a basis of symmetric matrices, per P index."""
-        nxt = self.next_mode(mode)
+        e = self.edges[edge]
         nxt_img = np.einsum('ki,bkl,lj->bij', mat, basis, mat)
-        if nxt == mode:
-            return {mode: nxt_img - basis}
-        return {nxt: nxt_img, mode: -basis}
+        if e.nxt == e.cur:
+            return {e.cur: nxt_img - basis}
+        return {e.nxt: nxt_img, e.cur: -basis}
 
-    def allowance(self, p_norms: list[float], mode: int, mat: np.ndarray, h: float) -> float:
+    def allowance(self, p_norms: list[float], edge: int, mat: np.ndarray, h: float) -> float:
         """Return the float-error allowance of the recomputed condition."""
-        return FLOAT_ALLOWANCE * (p_norms[self.next_mode(mode)] * norm_up(mat) ** 2
-                                  + p_norms[mode])
+        e = self.edges[edge]
+        return FLOAT_ALLOWANCE * (p_norms[e.nxt] * norm_up(mat) ** 2 + p_norms[e.cur])
 
 
 class SampledFamily:
@@ -158,7 +164,8 @@ class SampledFamily:
     """
 
     flow_form = True
-    modes = 1
+    states = 1
+    edges = single_node_graph().edges
 
     def __init__(self, abar: np.ndarray, n_x: int, h_top: float) -> None:
         self.abar = abar
@@ -170,10 +177,6 @@ class SampledFamily:
             power = power @ abar
             self._sel_norms.append(norm_up(power[:n_x, :]))   # ||X Abar^{k+1}||
 
-    def next_mode(self, mode: int) -> int:
-        """Return 0 (one P)."""
-        return 0
-
     def weight(self, h: float) -> float:
         """Return 1: :math:`Q` is already divided by h."""
         return 1.0
@@ -183,36 +186,36 @@ class SampledFamily:
         edges = np.linspace(h_lo, h_hi, count + 1)
         return [Cell(0, float(a), float(b)) for a, b in zip(edges[:-1], edges[1:], strict=False)]
 
-    def evaluate(self, mode: int, piece: int, h: float, s: float) -> np.ndarray:
+    def evaluate(self, edge: int, piece: int, h: float, s: float) -> np.ndarray:
         r"""Return :math:`\Psi(h) = [I\;0]\bar A\varphi_1(\bar A h)[I;0]`."""
         n = self.n
         return (self.abar[:n, :] @ phi1(self.abar * h))[:, :n]
 
-    def condition(self, ps: list[np.ndarray], mode: int, psi: np.ndarray,
+    def condition(self, ps: list[np.ndarray], edge: int, psi: np.ndarray,
                   h: float) -> np.ndarray:
         """Return :math:`Q(h)` in numpy (symmetrised)."""
         p = ps[0]
         out = psi.T @ p + p @ psi + h * (psi.T @ p @ psi)
         return 0.5 * (out + out.T)
 
-    def condition_expr(self, ps: list, mode: int, psi: np.ndarray, h: float):
+    def condition_expr(self, ps: list, edge: int, psi: np.ndarray, h: float):
         """Return :math:`Q(h)` as a cvxpy expression."""
         p = ps[0]
         out = psi.T @ p + p @ psi + h * (psi.T @ p @ psi)
         return 0.5 * (out + out.T)
 
-    def images(self, mode: int, psi: np.ndarray, h: float, basis: np.ndarray) -> dict:
+    def images(self, edge: int, psi: np.ndarray, h: float, basis: np.ndarray) -> dict:
         """Return :math:`Q`'s images of a basis of symmetric matrices (one P)."""
         left = np.einsum('ki,bkj->bij', psi, basis)
         img = left + np.transpose(left, (0, 2, 1)) + h * np.einsum('bik,kj->bij', left, psi)
         return {0: img}
 
-    def allowance(self, p_norms: list[float], mode: int, psi: np.ndarray, h: float) -> float:
+    def allowance(self, p_norms: list[float], edge: int, psi: np.ndarray, h: float) -> float:
         """Return the float-error allowance of the recomputed :math:`Q`."""
         g = norm_up(psi)
         return FLOAT_ALLOWANCE * p_norms[0] * (2.0 * g + h * g * g)
 
-    def penalty(self, p_norms: list[float], mode: int, cell: Cell, ps=None) -> float:
+    def penalty(self, p_norms: list[float], edge: int, cell: Cell, ps=None) -> float:
         r"""Return :math:`\tfrac{w^2}{8}\sup\|Q''\|` on the cell.
 
         :math:`\Psi^{(k)}(h) = \int_0^1 u^k X\bar A^{k+1}e^{\bar A h u}du`, so
@@ -226,8 +229,85 @@ class SampledFamily:
         return (cell.h1 - cell.h0) ** 2 / 8.0 * curv
 
 
-class RoundRobinFamily(_JumpFamily):
-    r"""Round robin: :math:`M_i(h) = J_{o_i} e^{\bar A h}` and periodic :math:`P_i`.
+class GraphFamily(_JumpFamily):
+    r"""A protocol automaton: :math:`M_k(h) = J_{S_k} e^{\bar A h}`, one P per state.
+
+    Parameters
+    ----------
+    abar : numpy.ndarray
+        :math:`\bar A` in the program's time unit.
+    n_x : int
+        Dimension of :math:`x` (the rows of :math:`e` follow).
+    nodes : tuple of tuple of int
+        The partition of :math:`e` into nodes.
+    graph : Graph
+        The automaton (:mod:`mati_monitor.certify.discrete._graphs`); edge ``k`` resets the
+        rows of every node of ``graph.edges[k].nodes``.
+    """
+
+    def __init__(self, abar: np.ndarray, n_x: int, nodes, graph: Graph) -> None:
+        self.abar = abar
+        self.n = abar.shape[0]
+        self.graph = graph
+        self.states = len(graph.states)
+        self.edges = graph.edges
+        self.mu_plus = max(log_norm(abar), 0.0)
+        self._curv = 2.0 * norm_up(abar @ abar) + 2.0 * norm_up(abar) ** 2
+        self._penalty_cache: dict = {}
+        self._flows: dict = {}
+        self.resets = []
+        for edge in graph.edges:
+            reset = np.eye(self.n)
+            for node in edge.nodes:
+                for i in nodes[node]:
+                    reset[n_x + i, n_x + i] = 0.0
+            self.resets.append(reset)
+
+    def cells(self, h_lo: float, h_hi: float, count: int) -> list[Cell]:
+        """Return ``count`` equal cells covering ``[h_lo, h_hi]``."""
+        edges = np.linspace(h_lo, h_hi, count + 1)
+        return [Cell(0, float(a), float(b)) for a, b in zip(edges[:-1], edges[1:], strict=False)]
+
+    def flow(self, h: float) -> np.ndarray:
+        r"""Return :math:`e^{\bar A h}` (kept per h: the edges share it)."""
+        out = self._flows.get(h)
+        if out is None:
+            out = self._flows[h] = expm(self.abar * h)
+        return out
+
+    def evaluate(self, edge: int, piece: int, h: float, s: float) -> np.ndarray:
+        """Return :math:`M_k(h)`."""
+        return self.resets[edge] @ self.flow(h)
+
+    def penalty(self, p_norms: list[float], edge: int, cell: Cell, ps=None) -> float:
+        r"""Return the interpolation-error bound of the jump condition on the cell.
+
+        :math:`M^{(k)}(h) = J e^{\bar A h}\bar A^k = M(h)\bar A^k` (:math:`\bar A`
+        commutes with its exponential), so with :math:`N(h) = M^\top P_{c'} M \succeq 0`:
+        :math:`f'' = \bar A^{2\top} N + 2\bar A^\top N\bar A + N\bar A^2` and
+        :math:`\|f''\| \le \|N\|(2\|\bar A^2\| + 2\|\bar A\|^2)`, with
+        :math:`N(h) = e^{\bar A^\top(h-h_0)}N(h_0)e^{\bar A(h-h_0)}`, so
+        :math:`\|N\| \le \|N(h_0)\|e^{2\mu^+ w}` on the cell. Without ``ps`` (only norms)
+        :math:`\|N(h_0)\| \le \|P_{c'}\|\,\|M(h_0)\|^2`.
+        """
+        width = cell.h1 - cell.h0
+        key = (edge, cell.h0)
+        if key not in self._penalty_cache:
+            self._penalty_cache[key] = self.resets[edge] @ self.flow(cell.h0)
+        mat = self._penalty_cache[key]
+        nxt = self.edges[edge].nxt
+        if ps is None:
+            n0 = p_norms[nxt] * norm_up(mat) ** 2
+        else:
+            nmat = mat.T @ ps[nxt] @ mat
+            n0 = float(np.linalg.eigvalsh(0.5 * (nmat + nmat.T))[-1])
+            n0 = max(n0, 0.0) + self.allowance(p_norms, edge, mat, cell.h0)
+        grow = math.exp(2.0 * self.mu_plus * width) * (1.0 + NORM_INFLATION)
+        return width ** 2 / 8.0 * n0 * grow * self._curv
+
+
+class RoundRobinFamily(GraphFamily):
+    r"""Round robin in ``order``: the cycle graph, :math:`M_i(h) = J_{o_i} e^{\bar A h}`.
 
     Parameters
     ----------
@@ -242,52 +322,7 @@ class RoundRobinFamily(_JumpFamily):
     """
 
     def __init__(self, abar: np.ndarray, n_x: int, nodes, order) -> None:
-        self.abar = abar
-        self.n = abar.shape[0]
-        self.modes = len(order)
-        self.mu_plus = max(log_norm(abar), 0.0)
-        self._curv = 2.0 * norm_up(abar @ abar) + 2.0 * norm_up(abar) ** 2
-        self._penalty_cache: dict = {}
-        self.resets = []
-        for node in order:
-            reset = np.eye(self.n)
-            for i in nodes[node]:
-                reset[n_x + i, n_x + i] = 0.0
-            self.resets.append(reset)
-
-    def cells(self, h_lo: float, h_hi: float, count: int) -> list[Cell]:
-        """Return ``count`` equal cells covering ``[h_lo, h_hi]``."""
-        edges = np.linspace(h_lo, h_hi, count + 1)
-        return [Cell(0, float(a), float(b)) for a, b in zip(edges[:-1], edges[1:], strict=False)]
-
-    def evaluate(self, mode: int, piece: int, h: float, s: float) -> np.ndarray:
-        """Return :math:`M_i(h)`."""
-        return self.resets[mode] @ expm(self.abar * h)
-
-    def penalty(self, p_norms: list[float], mode: int, cell: Cell, ps=None) -> float:
-        r"""Return the interpolation-error bound of the jump condition on the cell.
-
-        :math:`M^{(k)}(h) = J e^{\bar A h}\bar A^k = M(h)\bar A^k` (:math:`\bar A`
-        commutes with its exponential), so with :math:`N(h) = M^\top P_{i+1} M \succeq 0`:
-        :math:`f'' = \bar A^{2\top} N + 2\bar A^\top N\bar A + N\bar A^2` and
-        :math:`\|f''\| \le \|N\|(2\|\bar A^2\| + 2\|\bar A\|^2)`, with
-        :math:`N(h) = e^{\bar A^\top(h-h_0)}N(h_0)e^{\bar A(h-h_0)}`, so
-        :math:`\|N\| \le \|N(h_0)\|e^{2\mu^+ w}` on the cell. Without ``ps`` (only norms)
-        :math:`\|N(h_0)\| \le \|P_{i+1}\|\,\|M(h_0)\|^2`.
-        """
-        width = cell.h1 - cell.h0
-        key = (mode, cell.h0)
-        if key not in self._penalty_cache:
-            self._penalty_cache[key] = self.resets[mode] @ expm(self.abar * cell.h0)
-        mat = self._penalty_cache[key]
-        if ps is None:
-            n0 = p_norms[self.next_mode(mode)] * norm_up(mat) ** 2
-        else:
-            nmat = mat.T @ ps[self.next_mode(mode)] @ mat
-            n0 = float(np.linalg.eigvalsh(0.5 * (nmat + nmat.T))[-1])
-            n0 = max(n0, 0.0) + self.allowance(p_norms, mode, mat, cell.h0)
-        grow = math.exp(2.0 * self.mu_plus * width) * (1.0 + NORM_INFLATION)
-        return width ** 2 / 8.0 * n0 * grow * self._curv
+        super().__init__(abar, n_x, nodes, cycle_graph(order))
 
 
 class DelayFamily(_JumpFamily):
@@ -344,12 +379,12 @@ class DelayFamily(_JumpFamily):
         d = s * self.d_max
         return d, h - d
 
-    def evaluate(self, mode: int, piece: int, h: float, s: float) -> np.ndarray:
+    def evaluate(self, edge: int, piece: int, h: float, s: float) -> np.ndarray:
         """Return :math:`M(h, d)` at the piece's :math:`d(h, s)`."""
         d, u = self._delay_flow(piece, h, s)
         return expm(self.g * u) @ (self.keep @ expm(self.g * d) + self.held)
 
-    def penalty(self, p_norms: list[float], mode: int, cell: Cell, ps=None) -> float:
+    def penalty(self, p_norms: list[float], edge: int, cell: Cell, ps=None) -> float:
         r"""Return the interpolation-error bound on the cell (directions :math:`h`, :math:`s`).
 
         With :math:`b_{ij} \ge \sup\|\partial_d^i\partial_u^j M\|

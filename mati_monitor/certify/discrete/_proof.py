@@ -4,7 +4,8 @@ For a family of :mod:`mati_monitor.certify.discrete._families` and an interval r
 :math:`[h_{lo}, h_{hi}]` (program time unit):
 
 1. cover the range by cells and collect their corners;
-2. solve one SDP: :math:`I \preceq P_i \preceq p_{\max} I` and, at every corner and mode,
+2. solve one SDP: :math:`I \preceq P_c \preceq p_{\max} I` (one per state of the family's
+   automaton) and, at every corner and edge,
    condition :math:`\preceq t\,w(h)\,I` (:math:`w(h) = h` for the jump conditions, i.e. the
    margin is taken after dividing by :math:`h`, NOTES 1.7), minimising :math:`t`; the
    solver's status is checked here and :math:`t \le -` :data:`SDP_MARGIN` is required;
@@ -41,7 +42,7 @@ SDP_MARGIN = 1e-3
 #: Recheck: lambda_min(P) must exceed this fraction of lambda_max(P) (P_MAX bounds the
 #: ratio by 1e-5 in the program; well above float noise of the eigenvalue solver).
 P_MIN_REL = 1e-7
-#: Cap on the number of corner conditions (corners x modes) of one proof: the refinement
+#: Cap on the number of corner conditions (corners x edges) of one proof: the refinement
 #: stops there and the range is "not proven" (keeps one proof below ~10 s on 2 cores).
 MAX_LMIS = 800
 #: Cap on SDP solves of one proof (each refinement round is one).
@@ -94,8 +95,8 @@ class Proof:
 
 
 def _corner_keys(family, cells) -> list[tuple[int, int, float, float]]:
-    keys = {(mode,) + corner for cell in cells for corner in cell.corners()
-            for mode in range(family.modes)}
+    keys = {(edge,) + corner for cell in cells for corner in cell.corners()
+            for edge in range(len(family.edges))}
     return sorted(keys)
 
 
@@ -124,15 +125,15 @@ def _basis(n: int) -> np.ndarray:
 def _solve_sdp(family, keys, mats):
     """Solve the corner SDP with Clarabel directly (cvxpy's compile of 1000+ small LMIs
     took longer than the solve); variables: the upper triangles of the P_i, then t."""
-    n, modes = family.n, family.modes
+    n, states = family.n, family.states
     rows, cols, scale = _svec_index(n)
     nb = len(rows)
     basis = _basis(n)
-    n_var = modes * nb + 1
+    n_var = states * nb + 1
     eye_vec = scale * (rows == cols)
     blocks_a, blocks_b = [], []
     svec_p = np.diag(scale)                      # svec(P_m) as a function of its entries
-    for m in range(modes):
+    for m in range(states):
         a = np.zeros((nb, n_var))
         a[:, m * nb:(m + 1) * nb] = -svec_p      # s = svec(P_m) - svec(I) >= 0
         blocks_a.append(a)
@@ -142,9 +143,9 @@ def _solve_sdp(family, keys, mats):
         blocks_a.append(a)
         blocks_b.append(P_MAX * eye_vec)
     for key in keys:
-        mode, _, h, _ = key
+        edge, _, h, _ = key
         a = np.zeros((nb, n_var))
-        for m, img in family.images(mode, mats[key], h, basis).items():
+        for m, img in family.images(edge, mats[key], h, basis).items():
             a[:, m * nb:(m + 1) * nb] += (img[:, rows, cols] * scale).T
         a[:, -1] = -family.weight(h) * eye_vec   # s = t w I - condition >= 0
         blocks_a.append(a)
@@ -153,7 +154,7 @@ def _solve_sdp(family, keys, mats):
     b_vec = np.concatenate(blocks_b)
     q = np.zeros(n_var)
     q[-1] = 1.0
-    cones = [clarabel.PSDTriangleConeT(n)] * (2 * modes + len(keys))
+    cones = [clarabel.PSDTriangleConeT(n)] * (2 * states + len(keys))
     settings = clarabel.DefaultSettings()
     settings.verbose = False
     try:
@@ -170,7 +171,7 @@ def _solve_sdp(family, keys, mats):
     if z[-1] > -SDP_MARGIN:
         return None, f'{status}: margin {-float(z[-1]):.3g} < {SDP_MARGIN:g}'
     out = []
-    for m in range(modes):
+    for m in range(states):
         p = np.zeros((n, n))
         p[rows, cols] = z[m * nb:(m + 1) * nb]
         p[cols, rows] = z[m * nb:(m + 1) * nb]
@@ -197,19 +198,19 @@ def _cell_bounds(family, ps, norms, cells, mats) -> tuple[np.ndarray, np.ndarray
     corners = np.empty(len(cells))
     for idx, cell in enumerate(cells):
         worst, worst_corner = -np.inf, -np.inf
-        for mode in range(family.modes):
+        for edge in range(len(family.edges)):
             for corner in cell.corners():
-                key = (mode,) + corner
+                key = (edge,) + corner
                 if key not in corner_val:
                     h = corner[1]
-                    cond = family.condition(ps, mode, mats[key], h)
+                    cond = family.condition(ps, edge, mats[key], h)
                     if not np.all(np.isfinite(cond)):
                         corner_val[key] = np.inf  # a NaN must fail, never pass
                     else:
                         corner_val[key] = (float(np.linalg.eigvalsh(cond)[-1])
-                                           + family.allowance(norms, mode, mats[key], h))
+                                           + family.allowance(norms, edge, mats[key], h))
                 worst_corner = max(worst_corner, corner_val[key])
-                worst = max(worst, corner_val[key] + family.penalty(norms, mode, cell, ps))
+                worst = max(worst, corner_val[key] + family.penalty(norms, edge, cell, ps))
         bounds[idx] = worst
         corners[idx] = worst_corner
     return bounds, corners
@@ -218,8 +219,8 @@ def _cell_bounds(family, ps, norms, cells, mats) -> tuple[np.ndarray, np.ndarray
 def _evaluate(family, keys, mats) -> None:
     for key in keys:
         if key not in mats:
-            mode, piece, h, s = key
-            mats[key] = family.evaluate(mode, piece, h, s)
+            edge, piece, h, s = key
+            mats[key] = family.evaluate(edge, piece, h, s)
 
 
 def recheck(family, ps, cells) -> tuple[bool, float]:
@@ -227,16 +228,16 @@ def recheck(family, ps, cells) -> tuple[bool, float]:
 
     Parameters
     ----------
-    family : SampledFamily or RoundRobinFamily or DelayFamily
+    family : SampledFamily or GraphFamily or DelayFamily
         The family the certificate is for.
     ps : sequence of numpy.ndarray
-        One P per mode (symmetrised here).
+        One P per state of the family's automaton (symmetrised here).
     cells : sequence of Cell
         Cells that cover the certified range.
     """
     ps = [0.5 * (np.asarray(p, dtype=float) + np.asarray(p, dtype=float).T) for p in ps]
     norms = _p_norms(ps)
-    if norms is None or len(ps) != family.modes:
+    if norms is None or len(ps) != family.states:
         return False, np.inf
     mats: dict = {}
     _evaluate(family, _corner_keys(family, cells), mats)
@@ -318,7 +319,8 @@ def _split(family, norms, cell, corner: float, bound: float):
     best = None
     for along_s in (False, True):
         halves = cell.split(along_s)
-        worst = max(family.penalty(norms, m, c) for c in halves for m in range(family.modes))
+        worst = max(family.penalty(norms, k, c) for c in halves
+                    for k in range(len(family.edges)))
         if best is None or worst < best[0]:
             best = (worst, halves)
     return best[1]
