@@ -4,10 +4,11 @@
 :mod:`mati_monitor.certify._engine`) and, where it applies, the exact discretisation
 (:mod:`mati_monitor.certify.discrete._problem`), and uses the larger verified MATI; ``paper`` and
 ``discrete`` use one. ``h_min`` is the smallest interval the discrete certificate covers where
-it needs one (round robin, delays; default: ``discrete.H_MIN_FRACTION`` of the
-constant-interval limit); ``mad`` lists maximum allowable delays, one discrete MATI each (a
-MATI-MAD trade-off curve; only sampled data, the one case the discrete method lifts delays
-for). Kept free of numpy/scipy imports: the model parser uses it.
+it needs one (round robin, persistent N, delays): a number or a list, one point each (default:
+the two ``discrete.H_MIN_FRACTIONS`` of the constant-interval limit); ``mad`` lists maximum
+allowable delays, one discrete MATI each (a MATI-MAD trade-off curve; only sampled data, the
+one case the discrete method lifts delays for). Kept free of numpy/scipy imports: the model
+parser uses it.
 """
 
 from dataclasses import replace
@@ -33,9 +34,12 @@ class CertifyMethod(StrEnum):
     DISCRETE = 'discrete'
 
 
-def certify_inputs(certify: dict, where: str) -> tuple[CertifyMethod, float | None,
+def certify_inputs(certify: dict, where: str) -> tuple[CertifyMethod, tuple[float, ...] | None,
                                                         tuple[float, ...], int]:
-    """Parse ``certify.method``, ``h_min``, ``mad`` and ``max_trials`` (one-line errors)."""
+    """Parse ``certify.method``, ``h_min``, ``mad`` and ``max_trials`` (one-line errors).
+
+    ``h_min`` is a number or a list of distinct numbers > 0 (returned as a tuple), or None.
+    """
     method = certify.get('method', 'best')
     try:
         method = CertifyMethod(method)
@@ -44,11 +48,7 @@ def certify_inputs(certify: dict, where: str) -> tuple[CertifyMethod, float | No
                          f'{shown(method)}') from None
     h_min = certify.get('h_min')
     if h_min is not None:
-        number = finite_number(h_min)
-        if number is None or number <= 0:
-            raise ModelError(f'{where}: certify.h_min must be a number > 0 (seconds) or null, '
-                             f'found {shown(h_min)}')
-        h_min = number
+        h_min = _h_min_values(h_min, where)
     raw = certify.get('mad', [0.0])
     values = raw if isinstance(raw, list) else [raw]
     mads = []
@@ -67,24 +67,39 @@ def certify_inputs(certify: dict, where: str) -> tuple[CertifyMethod, float | No
     return method, h_min, tuple(mads), trials
 
 
+def _h_min_values(raw, where: str) -> tuple[float, ...]:
+    values = raw if isinstance(raw, list) else [raw]
+    out = []
+    for v in values:
+        number = finite_number(v)
+        if number is None or number <= 0:
+            raise ModelError(f'{where}: certify.h_min must be a number > 0 (seconds), a list '
+                             f'of them or null, found {shown(v)}')
+        out.append(number)
+    if not out or len(set(out)) != len(out):
+        raise ModelError(f'{where}: certify.h_min must list distinct intervals, found '
+                         f'{shown(raw)}')
+    return tuple(out)
+
+
 def discrete_support(model) -> str | None:
     """Why the discrete method does not apply to a model (None: it applies).
 
     It covers linear loops under sampled data (also one node under RR or TOD, which is sampled
-    data) and round robin (:class:`mati_monitor.certify.discrete.DiscreteProblem`); TOD with
-    several nodes, persistent N, custom protocols and polynomial loops keep the paper's method.
+    data), round robin and persistent N (:class:`mati_monitor.certify.discrete.DiscreteProblem`);
+    TOD with several nodes, custom protocols and polynomial loops keep the paper's method.
     """
     if model.kind != 'linear':
         return "polynomial loops keep the paper's method (SOS)"
     name = model.protocol.name
-    if name == 'sampled-data' or (len(model.nodes) == 1 and name in ('TOD', 'RR')) or \
-            name == 'RR':
+    if name in ('sampled-data', 'RR', 'persistent') or (len(model.nodes) == 1 and name == 'TOD'):
         return None
-    return f'protocol {name} is not covered by the discrete method (sampled-data and RR are)'
+    return (f'protocol {name} is not covered by the discrete method (sampled-data, RR and '
+            'persistent N are)')
 
 
 def with_certify_inputs(model, method: 'CertifyMethod | str | None' = None,
-                        h_min_s: float | None = None,
+                        h_min_s: 'float | tuple[float, ...] | None' = None,
                         mad_s: 'tuple[float, ...] | None' = None,
                         max_trials: int | None = None):
     """The model with other ``certify.method``/``h_min``/``mad``/``max_trials`` (the CLI's
@@ -97,7 +112,11 @@ def with_certify_inputs(model, method: 'CertifyMethod | str | None' = None,
         method certifies delays (only the discrete one does, for sampled data).
     """
     method = model.method if method is None else CertifyMethod(method)
-    h_min_s = model.h_min_s if h_min_s is None else float(h_min_s)
+    if h_min_s is None:
+        h_min_s = model.h_min_s
+    else:
+        h_min_s = _h_min_values(list(h_min_s) if isinstance(h_min_s, (list, tuple))
+                                else h_min_s, model.source)
     mad_s = model.mad_s if mad_s is None else tuple(float(d) for d in mad_s)
     reason = discrete_support(model)
     where = model.source
@@ -107,7 +126,8 @@ def with_certify_inputs(model, method: 'CertifyMethod | str | None' = None,
         if method is CertifyMethod.PAPER:
             raise ModelError(f"{where}: certify.mad > 0 needs the discrete method (the paper's "
                              'method certifies no delay); use method best or discrete')
-        if reason is not None or model.protocol.name == 'RR' and len(model.nodes) > 1:
+        if reason is not None or model.protocol.name in ('RR', 'persistent') and \
+                len(model.nodes) > 1:
             raise ModelError(f'{where}: certify.mad > 0: delays are certified by the discrete '
                              'method for linear sampled-data loops only')
     max_trials = model.max_trials if max_trials is None else int(max_trials)

@@ -125,9 +125,10 @@ class Model:
     method : CertifyMethod
         ``certify.method``: ``best`` (default: the larger verified MATI of the paper's method
         and the discrete one), ``paper`` or ``discrete`` (:mod:`mati_monitor.certify.discrete`).
-    h_min_s : float or None
-        ``certify.h_min``: the smallest interval the discrete certificate covers where it
-        needs one (RR, delays); None: the default fraction of the constant-interval limit.
+    h_min_s : tuple of float or None
+        ``certify.h_min``: the smallest intervals the discrete certificate covers where it
+        needs one (RR, persistent N, delays), one point each; None: the default fractions
+        of the constant-interval limit.
     mad_s : tuple of float
         ``certify.mad``: the maximum allowable delays of the discrete certificate, one MATI
         each (sampled data only for MAD > 0); default ``(0.0,)``.
@@ -147,7 +148,7 @@ class Model:
     source: str
     digest: str
     method: CertifyMethod = CertifyMethod.BEST
-    h_min_s: float | None = None
+    h_min_s: tuple[float, ...] | None = None
     mad_s: tuple[float, ...] = (0.0,)
     max_trials: int = DEFAULT_MAX_TRIALS
 

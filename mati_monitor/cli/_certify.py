@@ -65,9 +65,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="certificate method (default: the model's certify.method, else "
                              "best: the larger verified MATI of the paper's method and the "
                              'discrete one)')
-    parser.add_argument('--h-min', type=positive_float, metavar='S', dest='h_min',
-                        help='smallest interval of the discrete certificate for RR and delays '
-                             "(default: the model's certify.h_min, else 1/64 of the "
+    parser.add_argument('--h-min', type=positive_float, nargs='+', metavar='S', dest='h_min',
+                        help='smallest interval(s) of the discrete certificate for RR, '
+                             'persistent N and delays, one point each (default: the '
+                             "model's certify.h_min, else 1/64 and 1/1024 of the "
                              'constant-interval limit)')
     parser.add_argument('--mad', type=nonnegative_float, nargs='+', metavar='D',
                         help='maximum allowable delay(s) of the discrete certificate, one MATI '

@@ -10,13 +10,24 @@ sequence in that range (Donkers et al. 2011; Fujioka 2009). Supported here:
 - sampled data (one node, :math:`e = 0` after a transmission), every :math:`h \in (0, h_{\max}]`
   (no minimum interval);
 - round robin in a given order, :math:`h \in [h_{\min}, h_{\max}]` (the map at :math:`h = 0` is
-  a projection, so the certificate needs :math:`h_{\min} > 0`);
+  a projection, so the certificate needs :math:`h_{\min} > 0`), single senders or with merges
+  of nodes consecutive in the order;
+- persistence N on the counter automaton (NOTES 1.8), single senders or with merges of any
+  node set, :math:`h \in [h_{\min}, h_{\max}]`;
 - sampled data with a delay :math:`0 \le d \le \min(h, d_{\max})` on the lifted state
   :math:`(x_k, \hat y_{k-1})`, :math:`h \in [h_{\min}, h_{\max}]`; one point per MAD of
   ``mad_s`` (a MATI-MAD trade-off curve).
 
-TOD, persistent N and custom protocols raise :class:`DiscreteNotSupportedError` (the caller
-keeps the paper's method); so do polynomial loops.
+TOD and custom protocols raise :class:`DiscreteNotSupportedError` (the caller keeps the
+paper's method); so do polynomial loops.
+
+Which points (the policy of :func:`certify_discrete`): one per (MAD, h_min, merges). RR and
+persistent N with several nodes get both a single-sender point and a merges-covering one (the
+merged maps :math:`J_S` are other maps, NOTES 1.8: a single-sender certificate says nothing
+about them; the merges point is usually smaller, and covers strictly more sequences); a
+monitor may use the larger whenever the sequence has no merge. Sampled data has one node, so
+its points cover merges. The h_min default is two values, :data:`H_MIN_FRACTIONS` of the
+single-sender constant-interval limit (sampled data without delay needs none: one point).
 
 The proof (:mod:`mati_monitor.certify.discrete._proof`) is over the continuum of intervals
 (and delays), not over grid points: the conditions are solved at cell corners, rechecked in
@@ -24,10 +35,13 @@ numpy from the returned :math:`P` alone, and extended to each whole cell by a bo
 condition's second derivative (:mod:`mati_monitor.certify.discrete._families`); failing cells
 are refined up to a cap. The MATI is the largest :math:`h_{\max}` so proven, found by
 bisection below the constant-interval limit (:func:`constant_interval_limit`: the first
-constant interval at which the cycle map's spectral radius reaches 1; a certificate at or
-above it would be wrong). The program runs in the time unit :math:`1/\omega`, :math:`\omega` a
-power of two near :math:`\|\bar A\|` (as :mod:`mati_monitor.certify._lmi`), so that the
-mapping back of every interval is exact; the reported MATI is the proven float.
+constant interval at which the cycle map of an admissible periodic schedule -- an elementary
+circuit of the automaton, :func:`~mati_monitor.certify.discrete._graphs.simple_cycles`; for
+RR the one round, for persistent N among others RR in every order -- has spectral radius 1; a
+certificate at or above it would be wrong). The program runs in the time unit
+:math:`1/\omega`, :math:`\omega` a power of two near :math:`\|\bar A\|` (as
+:mod:`mati_monitor.certify._lmi`), so that the mapping back of every interval is exact; the
+reported MATI is the proven float.
 
 References
 ----------
@@ -42,7 +56,7 @@ References
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -53,18 +67,34 @@ from mati_monitor.certify._methods import DEFAULT_MAX_TRIALS
 from mati_monitor.certify._model import Model
 from mati_monitor.certify._point import Verified
 from mati_monitor.certify.discrete._expm_bounds import single_blas_thread
-from mati_monitor.certify.discrete._families import DelayFamily, RoundRobinFamily, SampledFamily
+from mati_monitor.certify.discrete._families import DelayFamily, GraphFamily, SampledFamily
+from mati_monitor.certify.discrete._graphs import (
+    cycle_graph,
+    persistent_graph,
+    rr_merge_graph,
+    simple_cycles,
+    single_node_graph,
+)
 from mati_monitor.certify.discrete._proof import Proof, covers, prove_family, recheck
+from mati_monitor.certify.discrete._result import DiscretePoint, DiscreteResult
 from mati_monitor.errors import CertificationError
 
 __all__ = ['DiscreteNotSupportedError', 'DiscretePoint', 'DiscreteResult', 'DiscreteProblem',
            'certify_discrete', 'constant_interval_limit', 'networked_signal_map',
-           'H_MIN_FRACTION', 'SEARCH_REL_TOL', 'SEARCH_MAX_TRIALS']
+           'H_MIN_FRACTION', 'H_MIN_FRACTIONS', 'SEARCH_REL_TOL', 'SEARCH_MAX_TRIALS',
+           'MAX_EDGES']
 
 #: Default h_min (round robin, and sampled data with a delay) as a fraction of the
 #: constant-interval limit, which is known before the search: 1/64 gives 1.03 ms for the
 #: batch reactor with RR (issue 11's target uses 1 ms), and costs the MATI nothing measurable.
 H_MIN_FRACTION = 1.0 / 64.0
+#: The default h_min list (issue 18): 1/64 keeps the tight box of issue 11; 1/1024 (16 times
+#: smaller, 1 ms for Example 2's 1.035 s RR limit) covers fast loops at a small cost in MATI,
+#: so that a loop faster than the first box is still inside a certificate.
+H_MIN_FRACTIONS = (H_MIN_FRACTION, 1.0 / 1024.0)
+#: Automata with more edges are refused (DiscreteNotSupportedError): each edge is a condition
+#: at every corner, and the SDP's size grows with the states.
+MAX_EDGES = 128
 #: The bisection on h_max stops when the gap between proven and unproven is below this
 #: fraction of the proven value (the reported MATI is the proven end, never the other).
 SEARCH_REL_TOL = 1e-2
@@ -82,85 +112,6 @@ Y_TOLERANCE = 1e-9
 
 class DiscreteNotSupportedError(CertificationError):
     """The discrete method does not apply to this loop or protocol (the caller falls back)."""
-
-
-@dataclass(frozen=True)
-class DiscretePoint:
-    """One point of the discrete certificate: the MATI proven for one MAD.
-
-    Attributes
-    ----------
-    mad_s : float
-        Largest delay certified (0: no delay).
-    mati_s : float
-        Largest interval h_max proven (0 when ``verified`` is failed).
-    h_min_s : float
-        Smallest interval of the certified range (0: none needed).
-    verified : Verified
-        ``NUMERIC`` (float recheck with proven margins) or ``FAILED``.
-    grid_points : int
-        Corner conditions (corners x modes) of the proof.
-    rounds : int
-        SDP solves of the final proof.
-    seconds : float
-        Wall time of this point's search.
-    status : str
-        Solver status of the proof, or why no proof was found.
-    certificate : dict
-        ``{'P': [...], 'cells': [[piece, h0, h1, s0, s1], ...], 'time_scale': omega}``
-        (program time unit) for :func:`DiscreteProblem.recheck`.
-    """
-
-    mad_s: float
-    mati_s: float
-    h_min_s: float
-    verified: Verified
-    grid_points: int
-    rounds: int
-    seconds: float
-    status: str
-    certificate: dict = field(repr=False, compare=False, default_factory=dict)
-
-    def as_dict(self) -> dict[str, Any]:
-        """Return the issue's JSON point ``{'mad': .., 'mati': .., 'verified': ..}`` (and the
-        point's own ``'h_min'``: 0 for sampled data without delay)."""
-        return {'mad': self.mad_s, 'mati': self.mati_s, 'verified': str(self.verified),
-                'h_min': self.h_min_s}
-
-
-@dataclass(frozen=True)
-class DiscreteResult:
-    """The discrete certificate of one loop (``method = 'discrete'``).
-
-    Attributes
-    ----------
-    protocol : str
-        ``'sampled-data'`` or ``'RR'``.
-    rr_order : tuple of int or None
-        The round-robin order certified.
-    limit_s : float or None
-        The constant-interval limit (an upper bound of every MATI; None if none was found
-        below the scan's range).
-    points : tuple of DiscretePoint
-        One per MAD, in the order asked.
-    method : str
-        ``'discrete'``.
-    """
-
-    protocol: str
-    rr_order: tuple[int, ...] | None
-    limit_s: float | None
-    points: tuple[DiscretePoint, ...]
-    method: str = 'discrete'
-
-    @property
-    def h_min_s(self) -> float:
-        """The h_min the monitor must check: the largest of the points' (safe for all)."""
-        return max((p.h_min_s for p in self.points), default=0.0)
-
-    def as_dict(self) -> dict[str, Any]:
-        """Return the issue's ``"discrete"`` JSON: ``{'h_min': .., 'points': [...]}``."""
-        return {'h_min': self.h_min_s, 'points': [p.as_dict() for p in self.points]}
 
 
 def networked_signal_map(model: Model) -> np.ndarray:
@@ -197,28 +148,32 @@ class DiscreteProblem:
     model : Model
         A linear loop (plant/controller or NCS).
     rr_order : sequence of int, optional
-        Round-robin order (default ascending); ignored for sampled data.
+        Round-robin order (default ascending); ignored for other protocols.
+    merges : bool
+        Cover merged transmissions (RR: nodes consecutive in the order; persistent N: any
+        non-empty node set). Sampled data covers them always (``self.merges`` is True).
 
     Raises
     ------
     DiscreteNotSupportedError
-        For polynomial loops and protocols other than sampled data and RR.
+        For polynomial loops, protocols other than sampled data, RR and persistent N, and
+        automata above :data:`MAX_EDGES` edges.
     """
 
-    def __init__(self, model: Model, rr_order=None) -> None:
+    def __init__(self, model: Model, rr_order=None, merges: bool = False) -> None:
         if model.kind != 'linear':
             raise DiscreteNotSupportedError(f'{model.name}: the discrete method needs a linear '
                                             "loop (polynomial loops keep the paper's method)")
         name = model.protocol.name
         l_nodes = len(model.nodes)
-        if name == 'sampled-data' or (l_nodes == 1 and name in ('TOD', 'RR')):
+        if name == 'sampled-data' or (l_nodes == 1 and name in ('TOD', 'RR', 'persistent')):
             self.protocol = 'sampled-data'
-        elif name == 'RR':
-            self.protocol = 'RR'
+        elif name in ('RR', 'persistent'):
+            self.protocol = str(name)
         else:
             raise DiscreteNotSupportedError(
                 f'{model.name}: protocol {name} is not supported by the discrete method '
-                "(sampled-data and RR are); the paper's method applies")
+                "(sampled-data, RR and persistent N are); the paper's method applies")
         self.model = model
         ncs = model.loop
         self.n_x = ncs.n_x
@@ -226,6 +181,8 @@ class DiscreteProblem:
         self.omega = power_of_two_near(float(np.linalg.norm(abar, 2)))
         self.abar = abar / self.omega           # exact: omega is a power of two
         self.rr_order = None
+        self.persistence = None
+        self.merges = bool(merges) or self.protocol == 'sampled-data'
         if self.protocol == 'RR':
             order = tuple(range(l_nodes)) if rr_order is None else tuple(rr_order)
             if sorted(order) != list(range(l_nodes)):
@@ -233,26 +190,55 @@ class DiscreteProblem:
                     f'{model.name}: rr_order {order!r} must list each of the {l_nodes} nodes '
                     'once')
             self.rr_order = order
+            self.graph = rr_merge_graph(order) if self.merges else cycle_graph(order)
+        elif self.protocol == 'persistent':
+            self.persistence = int(model.protocol.N)
+            self.graph = persistent_graph(self.persistence, l_nodes, self.merges)
+        else:
+            self.graph = single_node_graph()
+        if len(self.graph.edges) > MAX_EDGES:
+            raise DiscreteNotSupportedError(
+                f'{model.name}: the protocol automaton has {self.graph.describe()} (more than '
+                f"{MAX_EDGES} edges); the paper's method applies")
         self._limit: float | None = None
+        self._schedules = None
+        self._resets = None
 
     # -- maps at a constant interval ------------------------------------------------------
-    def cycle_map(self, h: float) -> np.ndarray:
-        """Return the map of one protocol cycle at the constant interval ``h`` (program unit)."""
+    def schedules(self) -> list[tuple[int, ...]]:
+        """The admissible periodic schedules checked (circuits of the automaton, edge indices)."""
+        if self._schedules is None:
+            self._schedules = simple_cycles(self.graph)
+        return self._schedules
+
+    def cycle_maps(self, h: float) -> list[np.ndarray]:
+        r"""The map of each periodic schedule's period at the constant interval ``h`` (program
+        unit); sampled data: :math:`\Phi(h)`."""
         flow = expm(self.abar * h)
         if self.protocol == 'sampled-data':
-            return flow[:self.n_x, :self.n_x]
-        fam = RoundRobinFamily(self.abar, self.n_x, self.model.nodes, self.rr_order)
-        out = np.eye(flow.shape[0])
-        for reset in fam.resets:
-            out = reset @ flow @ out
+            return [flow[:self.n_x, :self.n_x]]
+        if self._resets is None:
+            self._resets = GraphFamily(self.abar, self.n_x, self.model.nodes, self.graph).resets
+        steps = [reset @ flow for reset in self._resets]
+        out = []
+        for cycle in self.schedules():
+            mat = np.eye(flow.shape[0])
+            for k in cycle:
+                mat = steps[k] @ mat
+            out.append(mat)
         return out
 
+    def cycle_map(self, h: float) -> np.ndarray:
+        """Return the map of the first periodic schedule (RR: one round in the order)."""
+        return self.cycle_maps(h)[0]
+
     def limit(self) -> float | None:
-        """Return the constant-interval limit in the program unit (cached)."""
+        """The smallest constant-interval limit of the schedules checked (program unit,
+        cached)."""
         if self._limit is None:
             with single_blas_thread():
-                self._limit = _first_unstable(lambda h: max(abs(np.linalg.eigvals(
-                    self.cycle_map(h)))) - 1.0)
+                self._limit = _first_unstable(lambda h: max(
+                    max(abs(np.linalg.eigvals(m))) for m in self.cycle_maps(h)) - 1.0)
         return self._limit
 
     # -- families and proofs ----------------------------------------------------------------
@@ -266,8 +252,8 @@ class DiscreteProblem:
             raise DiscreteNotSupportedError(
                 f'{self.model.name}: delays are supported by the discrete method for '
                 'sampled data only')
-        if self.protocol == 'RR':
-            return RoundRobinFamily(self.abar, self.n_x, self.model.nodes, self.rr_order)
+        if self.protocol != 'sampled-data':
+            return GraphFamily(self.abar, self.n_x, self.model.nodes, self.graph)
         if mad == 0.0 and not lifted:
             return SampledFamily(self.abar, self.n_x, h_top)
         ncs = self.model.loop
@@ -290,11 +276,15 @@ class DiscreteProblem:
         """Recheck a point's stored certificate from its P and cells alone (numpy).
 
         The cells must cover the whole region the point claims (:func:`claimed_region`) in
-        this problem's time unit, and the condition must hold on every cell with the margins
-        of :func:`mati_monitor.certify.discrete.recheck`.
+        this problem's time unit, and the condition must hold on every cell of every edge of
+        this problem's automaton with the margins of
+        :func:`mati_monitor.certify.discrete.recheck`. The point's protocol and merges must be
+        this problem's (a single-sender certificate is not rechecked as a merges one).
         """
         cert = point.certificate
         if not cert or point.verified is Verified.FAILED or not point.mati_s > 0.0:
+            return False
+        if point.protocol != self.protocol or bool(point.merges) != self.merges:
             return False
         from mati_monitor.certify.discrete._families import Cell
         try:
@@ -350,15 +340,17 @@ def _first_unstable(excess, start: float = LIMIT_STEP) -> float | None:
     return None
 
 
-def constant_interval_limit(model: Model, rr_order=None) -> float | None:
-    """Return the constant-interval stability limit in seconds (None if beyond the scan).
+def constant_interval_limit(model: Model, rr_order=None, merges: bool = False) -> float | None:
+    r"""Return the constant-interval stability limit in seconds (None if beyond the scan).
 
-    The smallest constant interval at which the spectral radius of the protocol cycle's map
-    reaches 1 (sampled data: :math:`\\Phi(h)`; RR: the product over one round). Every MATI
-    certified for a range containing it would be wrong. A float computation, used as the
+    The smallest constant interval at which the spectral radius of the map of one period of
+    an admissible periodic schedule reaches 1 (sampled data: :math:`\Phi(h)`; RR: the product
+    over one round, with ``merges`` also the rounds with merged consecutive nodes; persistent
+    N: the elementary circuits of the counter automaton, RR in every order among them). Every
+    MATI certified for a range containing it would be wrong. A float computation, used as the
     search's upper bound and as a test oracle, not as a certificate.
     """
-    prob = DiscreteProblem(model, rr_order)
+    prob = DiscreteProblem(model, rr_order, merges)
     lim = prob.limit()
     return None if lim is None else lim / prob.omega
 
@@ -417,19 +409,21 @@ def _point(prob: DiscreteProblem, mad_s: float, h_min_s: float, upper_s: float,
                          time.monotonic() - start, proof.status, cert)
 
 
-def certify_discrete(model: Model, *, mad_s=(0.0,), h_min_s: float | None = None,
-                     rr_order=None, max_trials: int = SEARCH_MAX_TRIALS) -> DiscreteResult:
+def certify_discrete(model: Model, *, mad_s=(0.0,), h_min_s=None, rr_order=None,
+                     max_trials: int = SEARCH_MAX_TRIALS, merges=None) -> DiscreteResult:
     """Certify the MATI of a linear loop by the exact discretisation (module docs).
 
     Parameters
     ----------
     model : Model
-        A linear loop with protocol sampled-data or RR.
+        A linear loop with protocol sampled-data, RR or persistent N.
     mad_s : sequence of float
-        Maximum allowable delays, one point each (sampled data; RR takes only 0).
-    h_min_s : float, optional
-        Smallest interval certified. Default: 0 for sampled data without delay,
-        ``H_MIN_FRACTION`` times the constant-interval limit otherwise.
+        Maximum allowable delays, one point each (sampled data; RR and persistent N take
+        only 0).
+    h_min_s : float or sequence of float, optional
+        Smallest intervals certified, one point each. Default: 0 for sampled data without
+        delay (one point), else :data:`H_MIN_FRACTIONS` times the single-sender
+        constant-interval limit.
     rr_order : sequence of int, optional
         Round-robin order (default ascending).
     max_trials : int, optional
@@ -437,10 +431,15 @@ def certify_discrete(model: Model, *, mad_s=(0.0,), h_min_s: float | None = None
         :data:`SEARCH_MAX_TRIALS`); the largest value proven so far is reported, so a smaller
         limit only lowers the MATI. Work, not seconds: the result does not depend on the
         machine's load.
+    merges : sequence of bool, optional
+        Which certificates per (MAD, h_min): single senders (False) and merges covered
+        (True). Default ``(False, True)`` for RR and persistent N with several nodes, ``(True,)``
+        for sampled data (one node: a merge is the same map).
 
     Returns
     -------
     DiscreteResult
+        Points nested as MAD, then h_min, then merges, in the order asked.
 
     Raises
     ------
@@ -448,25 +447,58 @@ def certify_discrete(model: Model, *, mad_s=(0.0,), h_min_s: float | None = None
         For protocols or loops the method does not cover.
     """
     with single_blas_thread():
-        return _certify(model, mad_s, h_min_s, rr_order, max_trials)
+        return _certify(model, mad_s, h_min_s, rr_order, max_trials, merges)
 
 
-def _certify(model, mad_s, h_min_s, rr_order, max_trials) -> DiscreteResult:
-    prob = DiscreteProblem(model, rr_order)
-    lim = prob.limit()
-    upper_s = (lim if lim is not None else LIMIT_RANGE) / prob.omega
+def _h_min_list(model: Model, h_min_s) -> tuple[float, ...] | None:
+    if h_min_s is None:
+        return None
+    values = (h_min_s,) if isinstance(h_min_s, (int, float)) else tuple(h_min_s)
+    out = []
+    for v in values:
+        v = float(v)
+        if not math.isfinite(v) or v <= 0.0:
+            raise DiscreteNotSupportedError(f'{model.name}: h_min values must be > 0, found '
+                                            f'{v!r}')
+        out.append(v)
+    if not out or len(set(out)) != len(out):
+        raise DiscreteNotSupportedError(f'{model.name}: h_min must list distinct values, '
+                                        f'found {h_min_s!r}')
+    return tuple(out)
+
+
+def _certify(model, mad_s, h_min_s, rr_order, max_trials, merges) -> DiscreteResult:
+    if isinstance(max_trials, bool) or not isinstance(max_trials, int) or max_trials < 0:
+        raise DiscreteNotSupportedError(f'{model.name}: max_trials must be an integer '
+                                        f'>= 0, found {max_trials!r}')
+    single = DiscreteProblem(model, rr_order)
+    if merges is None:
+        merges = (True,) if single.merges else (False, True)
+    flags = tuple(dict.fromkeys(bool(m) or single.merges for m in merges))
+    problems = {m: single if m == single.merges else DiscreteProblem(model, rr_order, m)
+                for m in flags}
+    lim = single.limit()
+    uppers = {m: (LIMIT_RANGE if p.limit() is None else p.limit()) / p.omega
+              for m, p in problems.items()}
+    base_s = (lim if lim is not None else LIMIT_RANGE) / single.omega
+    h_mins = _h_min_list(model, h_min_s)
+    if h_mins is None:
+        h_mins = tuple(base_s * f for f in H_MIN_FRACTIONS)
     points = []
     for mad in mad_s:
         mad = float(mad)
         if not math.isfinite(mad) or mad < 0.0:
             raise DiscreteNotSupportedError(f'{model.name}: mad values must be >= 0, found '
                                             f'{mad!r}')
-        needs_min = prob.protocol == 'RR' or mad > 0.0
-        h_min = (h_min_s if h_min_s is not None else upper_s * H_MIN_FRACTION) \
-            if needs_min else 0.0
-        if isinstance(max_trials, bool) or not isinstance(max_trials, int) or max_trials < 0:
-            raise DiscreteNotSupportedError(f'{model.name}: max_trials must be an integer '
-                                            f'>= 0, found {max_trials!r}')
-        points.append(_point(prob, mad, h_min, upper_s, max_trials))
-    return DiscreteResult(prob.protocol, prob.rr_order, None if lim is None else lim / prob.omega,
-                          tuple(points))
+        needs_min = single.protocol != 'sampled-data' or mad > 0.0
+        for h_min in (h_mins if needs_min else (0.0,)):
+            for m in flags:
+                prob = problems[m]
+                found = _point(prob, mad, h_min, uppers[m], max_trials)
+                points.append(replace(found, protocol=prob.protocol, merges=prob.merges))
+    merge_prob = problems.get(True)
+    merge_lim = None if merge_prob is None or merge_prob.protocol == 'sampled-data' or \
+        merge_prob.limit() is None else merge_prob.limit() / merge_prob.omega
+    return DiscreteResult(single.protocol, single.rr_order,
+                          None if lim is None else lim / single.omega, tuple(points),
+                          persistence=single.persistence, merge_limit_s=merge_lim)

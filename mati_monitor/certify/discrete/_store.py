@@ -2,8 +2,9 @@
 
 :func:`load_or_certify_discrete` keeps the result of
 :func:`mati_monitor.certify.discrete.certify_discrete` in the certificate cache, keyed by the
-model digest and the method's inputs (``h_min``, the ``mad`` list, the round-robin order). A
-cached file is used only after every claimed point passed
+model digest (which holds the protocol, e.g. persistence N) and the method's inputs (the
+``h_min`` list, the ``mad`` list, the round-robin order, which merges certificates, the work
+limit). A cached file is used only after every claimed point passed
 :meth:`~mati_monitor.certify.discrete.DiscreteProblem.recheck` from its stored P and cells
 (the cells must cover the claimed region); a damaged file, another model or inputs, or a
 failed recheck recomputes the whole result. Which certificate a loop is monitored against is
@@ -35,7 +36,7 @@ __all__ = ['DiscreteInputs', 'inputs_for', 'load_or_certify_discrete', 'discrete
            'result_to_json', 'result_from_json', 'recheck_result', 'FORMAT']
 
 FORMAT = 'mati_monitor/discrete-certificate'
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2      # 2: points with protocol and merges (issue 18)
 
 
 @dataclass(frozen=True)
@@ -44,8 +45,8 @@ class DiscreteInputs:
 
     Attributes
     ----------
-    h_min_s : float or None
-        ``certify.h_min`` (None: the default fraction of the constant-interval limit).
+    h_min_s : tuple of float or None
+        ``certify.h_min`` (None: the default fractions of the constant-interval limit).
     mad_s : tuple of float
         ``certify.mad``.
     rr_order : tuple of int or None
@@ -53,18 +54,26 @@ class DiscreteInputs:
     max_trials : int
         Bisection trials per point (the search's limit of work, part of the key: another
         limit may prove another value).
+    merges : tuple of bool or None
+        Which certificates per (MAD, h_min): False single senders, True merges covered
+        (None: :func:`~mati_monitor.certify.discrete.certify_discrete`'s default, both for
+        RR and persistent N with several nodes). The graph a point is rechecked on follows
+        from the model's protocol, the order and the point's ``merges``.
     """
 
-    h_min_s: float | None
+    h_min_s: tuple[float, ...] | None
     mad_s: tuple[float, ...]
     rr_order: tuple[int, ...] | None = None
     max_trials: int = SEARCH_MAX_TRIALS
+    merges: tuple[bool, ...] | None = None
 
     def as_dict(self) -> dict[str, Any]:
         """The inputs as JSON (also what the cache key hashes)."""
-        return {'h_min': self.h_min_s, 'mad': list(self.mad_s),
+        return {'h_min': None if self.h_min_s is None else list(self.h_min_s),
+                'mad': list(self.mad_s),
                 'rr_order': None if self.rr_order is None else list(self.rr_order),
-                'max_trials': self.max_trials}
+                'max_trials': self.max_trials,
+                'merges': None if self.merges is None else list(self.merges)}
 
 
 def inputs_for(model: Model, rr_order=None, max_trials: int | None = None) -> DiscreteInputs:
@@ -76,7 +85,10 @@ def inputs_for(model: Model, rr_order=None, max_trials: int | None = None) -> Di
         if order == tuple(range(len(model.nodes))):
             order = None    # the default order: one cache entry
     trials = model.max_trials if max_trials is None else max_trials
-    return DiscreteInputs(model.h_min_s, tuple(model.mad_s), order, trials)
+    h_min = model.h_min_s
+    if h_min is not None:
+        h_min = (float(h_min),) if isinstance(h_min, (int, float)) else tuple(h_min)
+    return DiscreteInputs(h_min, tuple(model.mad_s), order, trials)
 
 
 def discrete_cache_path(model: Model, inputs: DiscreteInputs,
@@ -91,7 +103,8 @@ def discrete_cache_path(model: Model, inputs: DiscreteInputs,
 def _point_json(p: DiscretePoint) -> dict[str, Any]:
     return {'mad': p.mad_s, 'mati': p.mati_s, 'h_min': p.h_min_s, 'verified': str(p.verified),
             'grid_points': p.grid_points, 'rounds': p.rounds, 'seconds': p.seconds,
-            'status': p.status, 'certificate': p.certificate}
+            'status': p.status, 'protocol': p.protocol, 'merges': p.merges,
+            'certificate': p.certificate}
 
 
 def result_to_json(model: Model, inputs: DiscreteInputs, result: DiscreteResult) -> dict:
@@ -100,6 +113,7 @@ def result_to_json(model: Model, inputs: DiscreteInputs, result: DiscreteResult)
             'model_digest': model.digest, 'inputs': inputs.as_dict(),
             'protocol': result.protocol,
             'rr_order': None if result.rr_order is None else list(result.rr_order),
+            'persistence': result.persistence, 'merge_limit': result.merge_limit_s,
             'limit': result.limit_s, 'points': [_point_json(p) for p in result.points],
             'versions': versions()}
 
@@ -121,13 +135,16 @@ def result_from_json(data: Any) -> DiscreteResult:
                           h_min_s=float(p['h_min']), verified=Verified(p['verified']),
                           grid_points=int(p['grid_points']), rounds=int(p['rounds']),
                           seconds=float(p['seconds']), status=str(p['status']),
-                          certificate=dict(p['certificate'] or {}))
+                          certificate=dict(p['certificate'] or {}),
+                          protocol=str(p['protocol']), merges=_flag(p['merges']))
             for p in data['points'])
         order = data['rr_order']
-        limit = data['limit']
+        limit, merge_limit, n = data['limit'], data['merge_limit'], data['persistence']
         return DiscreteResult(str(data['protocol']),
                               None if order is None else tuple(int(n) for n in order),
-                              None if limit is None else float(limit), points)
+                              None if limit is None else float(limit), points,
+                              persistence=None if n is None else int(n),
+                              merge_limit_s=None if merge_limit is None else float(merge_limit))
     except (KeyError, TypeError, ValueError) as exc:
         raise ValueError(f'malformed discrete certificate ({exc})') from None
 
@@ -135,10 +152,11 @@ def result_from_json(data: Any) -> DiscreteResult:
 def recheck_result(model: Model, inputs: DiscreteInputs, data: Any) -> DiscreteResult | None:
     """A loaded discrete certificate, checked again; None when it cannot be used.
 
-    It must be for this model digest and these inputs, list one point per asked MAD in that
-    order, and every point that claims a MATI must pass
-    :meth:`~mati_monitor.certify.discrete.DiscreteProblem.recheck`; a failed point (no claim)
-    stays failed.
+    It must be for this model digest and these inputs, list the points of every asked MAD in
+    that order (each MAD's points together, with the asked h_min values and merges flags),
+    and every point that claims a MATI must pass
+    :meth:`~mati_monitor.certify.discrete.DiscreteProblem.recheck` on the automaton of its
+    protocol and merges flag (rebuilt from the model); a failed point (no claim) stays failed.
     """
     try:
         if data.get('model_digest') != model.digest or data.get('inputs') != inputs.as_dict():
@@ -146,19 +164,37 @@ def recheck_result(model: Model, inputs: DiscreteInputs, data: Any) -> DiscreteR
         result = result_from_json(data)
     except (AttributeError, ValueError):
         return None
-    if tuple(p.mad_s for p in result.points) != inputs.mad_s:
+    mads = tuple(dict.fromkeys(p.mad_s for p in result.points))
+    if mads != inputs.mad_s or [p.mad_s for p in result.points] != sorted(
+            (p.mad_s for p in result.points), key=inputs.mad_s.index):
         return None
-    problem = DiscreteProblem(model, inputs.rr_order)
+    problems: dict = {}
     for point in result.points:
+        if inputs.merges is not None and point.merges not in inputs.merges and \
+                point.protocol != 'sampled-data':
+            return None
         if point.verified is Verified.FAILED:
             if point.mati_s != 0.0:
                 return None
             continue
         if point.verified is not Verified.NUMERIC or (
-                inputs.h_min_s is not None and point.h_min_s not in (0.0, inputs.h_min_s)) \
-                or not problem.recheck(point):
+                inputs.h_min_s is not None and point.h_min_s != 0.0
+                and point.h_min_s not in inputs.h_min_s):
+            return None
+        try:
+            if point.merges not in problems:
+                problems[point.merges] = DiscreteProblem(model, inputs.rr_order, point.merges)
+        except DiscreteNotSupportedError:
+            return None
+        if not problems[point.merges].recheck(point):
             return None
     return result
+
+
+def _flag(value: Any) -> bool:
+    if not isinstance(value, bool):
+        raise ValueError(f'merges must be true or false, found {value!r}')
+    return value
 
 
 def load_or_certify_discrete(model: Model, inputs: DiscreteInputs | None = None, *,
@@ -203,7 +239,8 @@ def load_or_certify_discrete(model: Model, inputs: DiscreteInputs | None = None,
             return cached, 'cache'
     try:
         result = certify_discrete(model, mad_s=inputs.mad_s, h_min_s=inputs.h_min_s,
-                                  rr_order=inputs.rr_order, max_trials=inputs.max_trials)
+                                  rr_order=inputs.rr_order, max_trials=inputs.max_trials,
+                                  merges=inputs.merges)
     except DiscreteNotSupportedError as exc:
         raise CertificationError(str(exc)) from None
     if use_cache:
