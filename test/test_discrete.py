@@ -156,7 +156,8 @@ def test_example2_sampled_data_target(example2_sd):
     assert 1.75 <= point.mati_s < example2_sd.limit_s
     assert example2_sd.limit_s < LIMITS['example2_sd']
     assert example2_sd.as_dict() == {'h_min': 0.0, 'points': [
-        {'mad': 0.0, 'mati': point.mati_s, 'verified': 'numeric', 'h_min': 0.0}]}
+        {'mad': 0.0, 'mati': point.mati_s, 'verified': 'numeric', 'h_min': 0.0,
+         'protocol': 'sampled-data', 'merges': True}]}
 
 
 def test_example2_inputs_target():
