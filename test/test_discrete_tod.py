@@ -173,10 +173,10 @@ def test_cache_recheck_and_protocol_in_the_key(tod_model, tmp_path):
     assert origin == 'computed'
 
 
-def test_tod_needs_method_discrete(tod_model):
-    assert 'only with certify.method discrete' in discrete_support(tod_model)
+def test_tod_is_certified_under_best_too_and_refuses_delays(tod_model):
+    # Issue 18: the monitor judges every certificate, so best computes TOD's discrete one.
+    assert discrete_support(tod_model) is None
     assert discrete_support(tod_model, CertifyMethod.DISCRETE) is None
-    assert load_or_certify_discrete(tod_model)[0] is None       # best keeps the paper's
     with pytest.raises(ModelError, match='sampled-data loops only'):
         with_certify_inputs(tod_model, 'discrete', mad_s=(0.1,))
     with pytest.raises(DiscreteNotSupportedError, match='sampled data only'):

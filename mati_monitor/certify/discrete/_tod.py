@@ -102,14 +102,16 @@ class TodFamily:
     ----------
     modes : int
         One condition per node (the sender).
-    p_count : int
+    edges : tuple of int
+        The conditions as the proof iterates them (one per sender).
+    states : int
         1: one common :math:`P`.
     extra_vars : int
         The multipliers :math:`\mu_{sj}`, :math:`j \ne s`, in the order of :attr:`pairs`.
     """
 
     flow_form = False
-    p_count = 1
+    states = 1
 
     def __init__(self, abar: np.ndarray, n_x: int, nodes) -> None:
         if len(nodes) < 2:
@@ -117,6 +119,7 @@ class TodFamily:
         self.abar = abar
         self.n = abar.shape[0]
         self.modes = len(nodes)
+        self.edges = tuple(range(self.modes))
         self.mu_plus = max(log_norm(-abar), 0.0)
         self._curv = 2.0 * norm_up(abar @ abar) + 2.0 * norm_up(abar) ** 2
         self._penalty_cache: dict = {}
