@@ -35,8 +35,9 @@ class CertifyMethod(StrEnum):
 
 
 def certify_inputs(certify: dict, where: str) -> tuple[CertifyMethod, tuple[float, ...] | None,
-                                                        tuple[float, ...], int]:
-    """Parse ``certify.method``, ``h_min``, ``mad`` and ``max_trials`` (one-line errors).
+                                                        tuple[float, ...], int, bool]:
+    """Parse ``certify.method``, ``h_min``, ``mad``, ``max_trials`` and ``merges``
+    (one-line errors).
 
     ``h_min`` is a number or a list of distinct numbers > 0 (returned as a tuple), or None.
     """
@@ -64,7 +65,11 @@ def certify_inputs(certify: dict, where: str) -> tuple[CertifyMethod, tuple[floa
     if isinstance(trials, bool) or not isinstance(trials, int) or not 0 <= trials <= 1000:
         raise ModelError(f'{where}: certify.max_trials must be an integer 0..1000 (bisection '
                          f'trials of the discrete search), found {shown(trials)}')
-    return method, h_min, tuple(mads), trials
+    merges = certify.get('merges', False)
+    if not isinstance(merges, bool):
+        raise ModelError(f'{where}: certify.merges must be true or false (also certify merged '
+                         f'transmissions discretely), found {shown(merges)}')
+    return method, h_min, tuple(mads), trials, merges
 
 
 def _h_min_values(raw, where: str) -> tuple[float, ...]:
@@ -104,9 +109,9 @@ def discrete_support(model, method: 'CertifyMethod | None' = None) -> str | None
 def with_certify_inputs(model, method: 'CertifyMethod | str | None' = None,
                         h_min_s: 'float | tuple[float, ...] | None' = None,
                         mad_s: 'tuple[float, ...] | None' = None,
-                        max_trials: int | None = None):
-    """The model with other ``certify.method``/``h_min``/``mad``/``max_trials`` (the CLI's
-    overrides), checked.
+                        max_trials: int | None = None, merges: bool | None = None):
+    """The model with other ``certify.method``/``h_min``/``mad``/``max_trials``/``merges``
+    (the CLI's overrides), checked.
 
     Raises
     ------
@@ -134,5 +139,7 @@ def with_certify_inputs(model, method: 'CertifyMethod | str | None' = None,
             raise ModelError(f'{where}: certify.mad > 0: delays are certified by the discrete '
                              'method for linear sampled-data loops only')
     max_trials = model.max_trials if max_trials is None else int(max_trials)
-    return replace(model, method=method, h_min_s=h_min_s, mad_s=mad_s, max_trials=max_trials)
+    merges = model.merges if merges is None else bool(merges)
+    return replace(model, method=method, h_min_s=h_min_s, mad_s=mad_s, max_trials=max_trials,
+                   merges=merges)
 

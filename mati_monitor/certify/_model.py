@@ -135,6 +135,10 @@ class Model:
     max_trials : int
         ``certify.max_trials``: bisection trials per point of the discrete search (its limit
         of work, default 12).
+    merges : bool
+        ``certify.merges``: also prove a discrete certificate that covers merged
+        transmissions (RR, persistent N; at the smallest h_min). Default False: merges are
+        covered by the paper's certificate, and the merged maps cost 3-5 times the work.
     """
 
     name: str
@@ -151,6 +155,7 @@ class Model:
     h_min_s: tuple[float, ...] | None = None
     mad_s: tuple[float, ...] = (0.0,)
     max_trials: int = DEFAULT_MAX_TRIALS
+    merges: bool = False
 
     def record(self) -> dict:
         """The model content a certificate records: the loop's own record and the nodes."""
@@ -478,11 +483,11 @@ def parse_model(data: Any, source: str = 'model', default_name: str = 'model') -
     network = _mapping(data.get('network', {}), f'{where}: network',
                        {'networked', 'nodes', 'protocol'})
     certify = _mapping(data.get('certify', {}), f'{where}: certify',
-                       {'delta', 'method', 'h_min', 'mad', 'max_trials'})
+                       {'delta', 'method', 'h_min', 'mad', 'max_trials', 'merges'})
     if 'delta' not in certify:
         raise ModelError(f'{where}: certify.delta is missing (one value or a list)')
     deltas = _deltas(certify['delta'], where)
-    method, h_min, mads, trials = certify_inputs(certify, where)
+    method, h_min, mads, trials, merges = certify_inputs(certify, where)
     if 'protocol' not in network:
         raise ModelError(f'{where}: network.protocol is missing (TOD, RR, sampled-data or '
                          '{lambda, M_W, alpha_W})')
@@ -519,7 +524,7 @@ def parse_model(data: Any, source: str = 'model', default_name: str = 'model') -
     model = Model(name=name, kind=kind, loop=loop, nodes=nodes, protocol=protocol,
                   deltas=deltas, networked=networked, plant=plant_data, source=source,
                   digest=_model_digest(kind, loop, nodes, protocol))
-    return with_certify_inputs(model, method, h_min, mads, trials)
+    return with_certify_inputs(model, method, h_min, mads, trials, merges)
 
 
 def load_model(path: str | Path) -> Model:

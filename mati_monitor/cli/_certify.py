@@ -79,6 +79,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              f'certify.max_trials, else {DEFAULT_MAX_TRIALS}; a limit of work, '
                              'not of seconds: the same model gives the same certificate on any '
                              'machine)')
+    parser.add_argument('--merges', action=argparse.BooleanOptionalAction, default=None,
+                        help='also prove a discrete certificate that covers merged '
+                             'transmissions (several nodes at one stamp; RR and persistent N, '
+                             "at the smallest h_min; 3-5 times the work; default: the model's "
+                             "certify.merges, else no: the paper's certificate covers merges)")
     parser.add_argument('--time-budget', action=_Removed, nargs='?', help=argparse.SUPPRESS)
 
 
@@ -223,7 +228,7 @@ def run(args: argparse.Namespace) -> int:
 
     model = with_certify_inputs(load_model(args.model), args.method, args.h_min,
                                 None if args.mad is None else tuple(args.mad),
-                                args.max_trials)
+                                args.max_trials, args.merges)
     use_paper, use_discrete = wanted(model.method)
     if args.plot:
         if not use_paper:

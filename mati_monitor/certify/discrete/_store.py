@@ -89,7 +89,10 @@ def inputs_for(model: Model, rr_order=None, max_trials: int | None = None) -> Di
     h_min = model.h_min_s
     if h_min is not None:
         h_min = (float(h_min),) if isinstance(h_min, (int, float)) else tuple(h_min)
-    return DiscreteInputs(h_min, tuple(model.mad_s), order, trials)
+    # certify.merges: the merges certificate too (None: certify_discrete's default, which
+    # includes it at the smallest h_min), else single senders only.
+    merges = None if getattr(model, 'merges', False) else (False,)
+    return DiscreteInputs(h_min, tuple(model.mad_s), order, trials, merges)
 
 
 def discrete_cache_path(model: Model, inputs: DiscreteInputs,
