@@ -174,9 +174,10 @@ SLOW_MODELS = {'batch_reactor_rr', 'batch_reactor_sd'}
 
 
 def _table_rows(out):
-    """The delta rows and the discrete rows of a certify table, as dicts keyed by column."""
+    """The delta rows (by delta) and the discrete rows (in order) of a certify table, as dicts
+    keyed by column."""
     lines = out.splitlines()
-    paper, discrete = {}, {}
+    paper, discrete = {}, []
     for j, line in enumerate(lines):
         if line.split()[:1] == ['delta']:
             cols = [c.strip() for c in line.strip().split('  ') if c.strip()]
@@ -190,12 +191,12 @@ def _table_rows(out):
                     fields[at - 1:at + 1] = [fields[at - 1]]
                 paper[float(fields[0])] = dict(zip(cols, fields, strict=True))
         if line.split()[:2] == ['MAD', 'tau']:
-            cols = ['MAD', 'tau discrete', 'h_min', 'verified', 'grid', 'seconds']
+            cols = ['MAD', 'tau discrete', 'h_min', 'merges', 'verified', 'grid', 'seconds']
             for row in lines[j + 1:]:
                 fields = row.split()
                 if len(fields) != len(cols):
                     break
-                discrete[float(fields[0])] = dict(zip(cols, fields, strict=True))
+                discrete.append(dict(zip(cols, fields, strict=True)))  # in the points' order
     return paper, discrete
 
 
@@ -231,10 +232,11 @@ def test_printed_values_never_exceed_the_certified_ones(path, capsys):
             assert 'discrete' not in fields and 'best' not in fields
     points = doc.get('discrete', {}).get('points', [])
     assert len(discrete_rows) == len(points)
-    for point in points:
-        row = discrete_rows[point['mad']]
+    for row, point in zip(discrete_rows, points, strict=True):
+        assert float(row['MAD']) <= point['mad']
         assert float(row['tau discrete']) <= point['mati']
         assert float(row['h_min']) >= point['h_min']
+        assert row['merges'] == ('yes' if point['merges'] else 'no')
 
 
 @pytest.mark.parametrize('value, down, up', [(0.477571, '0.4775', '0.4776'),
