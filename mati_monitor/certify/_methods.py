@@ -6,8 +6,8 @@
 ``discrete`` use one. ``h_min`` is the smallest interval the discrete certificate covers where
 it needs one (round robin, delays; default: ``discrete.H_MIN_FRACTION`` of the
 constant-interval limit); ``mad`` lists maximum allowable delays, one discrete MATI each (a
-MATI-MAD trade-off curve; only sampled data, the one case the discrete method lifts delays
-for). Kept free of numpy/scipy imports: the model parser uses it.
+MATI-MAD trade-off curve; sampled data and round robin, the cases the discrete method lifts
+delays for). Kept free of numpy/scipy imports: the model parser uses it.
 """
 
 from dataclasses import replace
@@ -97,7 +97,7 @@ def with_certify_inputs(model, method: 'CertifyMethod | str | None' = None,
     ------
     ModelError
         ``method: discrete`` where the discrete method does not apply, or a MAD > 0 where no
-        method certifies delays (only the discrete one does, for sampled data).
+        method certifies delays (only the discrete one does, for sampled data and round robin).
     """
     method = model.method if method is None else CertifyMethod(method)
     h_min_s = model.h_min_s if h_min_s is None else float(h_min_s)
@@ -110,10 +110,9 @@ def with_certify_inputs(model, method: 'CertifyMethod | str | None' = None,
         if method is CertifyMethod.PAPER:
             raise ModelError(f"{where}: certify.mad > 0 needs the discrete method (the paper's "
                              'method certifies no delay); use method best or discrete')
-        if reason is not None or model.protocol.name in ('RR', 'TOD') and \
-                len(model.nodes) > 1:
+        if reason is not None or model.protocol.name == 'TOD' and len(model.nodes) > 1:
             raise ModelError(f'{where}: certify.mad > 0: delays are certified by the discrete '
-                             'method for linear sampled-data loops only')
+                             'method for linear sampled-data and round-robin loops only')
     max_trials = model.max_trials if max_trials is None else int(max_trials)
     return replace(model, method=method, h_min_s=h_min_s, mad_s=mad_s, max_trials=max_trials)
 

@@ -130,7 +130,7 @@ class Model:
         needs one (RR, delays); None: the default fraction of the constant-interval limit.
     mad_s : tuple of float
         ``certify.mad``: the maximum allowable delays of the discrete certificate, one MATI
-        each (sampled data only for MAD > 0); default ``(0.0,)``.
+        each (sampled data and round robin for MAD > 0); default ``(0.0,)``.
     max_trials : int
         ``certify.max_trials``: bisection trials per point of the discrete search (its limit
         of work, default 12).

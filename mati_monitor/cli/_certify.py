@@ -71,7 +71,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              'constant-interval limit)')
     parser.add_argument('--mad', type=nonnegative_float, nargs='+', metavar='D',
                         help='maximum allowable delay(s) of the discrete certificate, one MATI '
-                             "each (sampled data; default: the model's certify.mad, else 0)")
+                             "each (sampled data, RR; default: the model's certify.mad, else 0)")
     parser.add_argument('--max-trials', type=integer_at_least(0), metavar='N',
                         help='bisection trials per MAD after which the discrete search reports '
                              "the largest value proven so far (default: the model's "

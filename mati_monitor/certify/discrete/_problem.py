@@ -14,6 +14,8 @@ sequence in that range (Donkers et al. 2011; Fujioka 2009). Supported here:
 - sampled data with a delay :math:`0 \le d \le \min(h, d_{\max})` on the lifted state
   :math:`(x_k, \hat y_{k-1})`, :math:`h \in [h_{\min}, h_{\max}]`; one point per MAD of
   ``mad_s`` (a MATI-MAD trade-off curve);
+- round robin with a delay, on the lifted state :math:`(x_k, \hat v_{k-1})` where only the
+  sending node's held value is refreshed (:mod:`mati_monitor.certify.discrete._rr_delay`);
 - TOD, :math:`h \in [h_{\min}, h_{\max}]`, one common :math:`P` and S-procedure multipliers
   (:mod:`mati_monitor.certify.discrete._tod`); its search's upper bound is a constant interval
   with a non-decaying TOD trajectory (:func:`~mati_monitor.certify.discrete._tod.
@@ -59,6 +61,7 @@ from mati_monitor.certify._point import Verified
 from mati_monitor.certify.discrete._expm_bounds import single_blas_thread
 from mati_monitor.certify.discrete._families import DelayFamily, RoundRobinFamily, SampledFamily
 from mati_monitor.certify.discrete._proof import Proof, covers, prove_family, recheck
+from mati_monitor.certify.discrete._rr_delay import RoundRobinDelayFamily
 from mati_monitor.certify.discrete._tod import TodFamily, tod_upper_bound
 from mati_monitor.errors import CertificationError
 
@@ -296,12 +299,16 @@ class DiscreteProblem:
         """Return the family for a MAD (program unit; 0 means no delay).
 
         ``lifted`` takes the delay family also for MAD 0 (a cross-check of the two
-        formulations: at MAD 0 both describe the same sampled loop).
+        formulations: at MAD 0 both describe the same sampled loop). Round robin with a delay
+        (or lifted) is :class:`~mati_monitor.certify.discrete._rr_delay.RoundRobinDelayFamily`.
         """
-        if mad > 0.0 and self.protocol != 'sampled-data':
+        if mad > 0.0 and self.protocol not in ('sampled-data', 'RR'):
             raise DiscreteNotSupportedError(
                 f'{self.model.name}: delays are supported by the discrete method for '
-                'sampled data only')
+                'sampled data and round robin only')
+        if self.protocol == 'RR' and (mad > 0.0 or lifted):
+            return RoundRobinDelayFamily(self.abar, self.n_x, networked_signal_map(self.model),
+                                         self.model.nodes, self.rr_order, mad)
         if self.protocol == 'RR':
             return RoundRobinFamily(self.abar, self.n_x, self.model.nodes, self.rr_order)
         if self.protocol == 'TOD':
@@ -469,7 +476,7 @@ def certify_discrete(model: Model, *, mad_s=(0.0,), h_min_s: float | None = None
     model : Model
         A linear loop with protocol sampled-data, RR or TOD.
     mad_s : sequence of float
-        Maximum allowable delays, one point each (sampled data; RR and TOD take only 0).
+        Maximum allowable delays, one point each (sampled data and RR; TOD takes only 0).
     h_min_s : float, optional
         Smallest interval certified. Default: 0 for sampled data without delay,
         ``H_MIN_FRACTION`` times the constant-interval limit otherwise (TOD: the RR limit of
