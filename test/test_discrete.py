@@ -239,8 +239,9 @@ def test_unsupported_protocols_refuse():
         DiscreteProblem(persistent)
     with pytest.raises(DiscreteNotSupportedError, match='linear'):
         DiscreteProblem(_model('example1'))
-    with pytest.raises(DiscreteNotSupportedError, match='sampled data only'):
-        certify_discrete(_model('example2_rr'), mad_s=(0.1,))
+    # delays: sampled data and round robin (test_discrete_rr_delay), not TOD
+    with pytest.raises(DiscreteNotSupportedError, match='sampled data and round robin only'):
+        DiscreteProblem(_model('example2_tod')).family(0.1, 1.0)
 
 
 # -- simulations of the real loop --------------------------------------------------------

@@ -113,9 +113,8 @@ def test_polynomial_and_tod_loops_have_no_discrete_key():
 
 @pytest.mark.parametrize('args, message', [
     (('example2_tod.yaml', '--method', 'discrete', '--mad', '0.1'),
-     'for linear sampled-data loops only'),
+     'for linear sampled-data and round-robin loops only'),
     (('example1.yaml', '--method', 'discrete'), "polynomial loops keep the paper's method"),
-    (('example2_rr.yaml', '--mad', '0.1'), 'for linear sampled-data loops only'),
     (('example2_sd.yaml', '--method', 'paper', '--mad', '0', '0.1'), 'needs the discrete'),
     (('example2_sd.yaml', '--mad', '-1'), 'expected a number >= 0'),
     (('example2_sd.yaml', '--h-min', '0'), 'expected a number > 0'),

@@ -177,9 +177,9 @@ def test_tod_needs_method_discrete(tod_model):
     assert 'only with certify.method discrete' in discrete_support(tod_model)
     assert discrete_support(tod_model, CertifyMethod.DISCRETE) is None
     assert load_or_certify_discrete(tod_model)[0] is None       # best keeps the paper's
-    with pytest.raises(ModelError, match='sampled-data loops only'):
+    with pytest.raises(ModelError, match='sampled-data and round-robin loops only'):
         with_certify_inputs(tod_model, 'discrete', mad_s=(0.1,))
-    with pytest.raises(DiscreteNotSupportedError, match='sampled data only'):
+    with pytest.raises(DiscreteNotSupportedError, match='sampled data and round robin only'):
         DiscreteProblem(tod_model).family(0.1, 1.0)
 
 

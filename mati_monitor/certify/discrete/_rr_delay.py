@@ -150,6 +150,7 @@ class RoundRobinDelayFamily:
         self._a_pow = [np.eye(self.n), self.abar, self.abar @ self.abar]
         self._r_norms = [norm_up(held) for held in self.helds]
         self._penalty_cache: dict = {}
+        self._norm_cache: dict = {}
 
     # -- the protocol's modes -------------------------------------------------------------
     def next_mode(self, mode: int) -> int:
@@ -225,6 +226,19 @@ class RoundRobinDelayFamily:
             self._penalty_cache[key] = self._unit_penalty(mode, cell)
         return p_norms[self.next_mode(mode)] * self._penalty_cache[key]
 
+    def _flow_norms(self, mode: int | None, t0: float, t1: float) -> list[float]:
+        # Bounds of ||X Abar^k e^{Abar t}|| on [t0, t1] for k = 0, 1, 2 (X = I for mode None,
+        # else W_i): ||X Abar^k e^{Abar t0}|| e^{mu+ (t1 - t0)}. Shared by the cells and modes
+        # with the same range.
+        key = (mode, t0, t1)
+        if key not in self._norm_cache:
+            grow = math.exp(self.mu_plus * (t1 - t0)) * (1.0 + NORM_INFLATION)
+            flow = expm(self.abar * t0)
+            left = np.eye(self.n) if mode is None else self.keeps[mode]
+            self._norm_cache[key] = [norm_up(left @ power @ flow) * grow
+                                     for power in self._a_pow]
+        return self._norm_cache[key]
+
     def _unit_penalty(self, mode: int, cell: Cell) -> float:
         # Ranges of (d, u) over the cell: (d0, u0) its smallest, from the lowest corner.
         if cell.piece == 0:
@@ -235,13 +249,9 @@ class RoundRobinDelayFamily:
             u0, u1 = cell.h0 - cell.s1 * self.d_max, cell.h1 - cell.s0 * self.d_max
         if u0 < 0.0 or d0 < 0.0:
             raise ValueError(f'cell {cell!r} leaves the region 0 <= d <= h')
-        inflate = 1.0 + NORM_INFLATION
-        grow_u = math.exp(self.mu_plus * (u1 - u0)) * inflate
-        grow_d = math.exp(self.mu_plus * (d1 - d0)) * inflate
-        flow_u, flow_d = expm(self.abar * u0), expm(self.abar * d0)
-        keep, r_norm = self.keeps[mode], self._r_norms[mode]
-        gu = [norm_up(self._a_pow[j] @ flow_u) * grow_u for j in range(3)]
-        wd = [norm_up(keep @ self._a_pow[i] @ flow_d) * grow_d for i in range(3)]
+        gu = self._flow_norms(None, u0, u1)
+        wd = self._flow_norms(mode, d0, d1)
+        r_norm = self._r_norms[mode]
         b = {(i, j): gu[j] * (wd[i] + (r_norm if i == 0 else 0.0))
              for i in range(3) for j in range(3) if i + j <= 2}
         diff1 = b[1, 0] + b[0, 1]                       # ||(D_d - D_u) M||
