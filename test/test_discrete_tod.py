@@ -177,9 +177,9 @@ def test_tod_is_certified_under_best_too_and_refuses_delays(tod_model):
     # Issue 18: the monitor judges every certificate, so best computes TOD's discrete one.
     assert discrete_support(tod_model) is None
     assert discrete_support(tod_model, CertifyMethod.DISCRETE) is None
-    with pytest.raises(ModelError, match='sampled-data loops only'):
+    with pytest.raises(ModelError, match='sampled-data and round-robin loops only'):
         with_certify_inputs(tod_model, 'discrete', mad_s=(0.1,))
-    with pytest.raises(DiscreteNotSupportedError, match='sampled data only'):
+    with pytest.raises(DiscreteNotSupportedError, match='sampled data and round robin only'):
         DiscreteProblem(tod_model).family(0.1, 1.0)
 
 

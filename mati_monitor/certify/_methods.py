@@ -4,11 +4,11 @@
 :mod:`mati_monitor.certify._engine`) and, where it applies, the exact discretisation
 (:mod:`mati_monitor.certify.discrete._problem`), and uses the larger verified MATI; ``paper`` and
 ``discrete`` use one. ``h_min`` is the smallest interval the discrete certificate covers where
-it needs one (round robin, persistent N, delays): a number or a list, one point each (default:
-the two ``discrete.H_MIN_FRACTIONS`` of the constant-interval limit); ``mad`` lists maximum
-allowable delays, one discrete MATI each (a MATI-MAD trade-off curve; only sampled data, the
-one case the discrete method lifts delays for). Kept free of numpy/scipy imports: the model
-parser uses it.
+it needs one (round robin, persistent N, TOD, delays): a number or a list, one point each
+(default: the two ``discrete.H_MIN_FRACTIONS`` of the constant-interval limit); ``mad`` lists
+maximum allowable delays, one discrete MATI each (a MATI-MAD trade-off curve; sampled data and
+round robin, the cases the discrete method lifts delays for). Kept free of numpy/scipy
+imports: the model parser uses it.
 """
 
 from dataclasses import replace
@@ -117,7 +117,7 @@ def with_certify_inputs(model, method: 'CertifyMethod | str | None' = None,
     ------
     ModelError
         ``method: discrete`` where the discrete method does not apply, or a MAD > 0 where no
-        method certifies delays (only the discrete one does, for sampled data).
+        method certifies delays (only the discrete one does, for sampled data and round robin).
     """
     method = model.method if method is None else CertifyMethod(method)
     if h_min_s is None:
@@ -134,10 +134,10 @@ def with_certify_inputs(model, method: 'CertifyMethod | str | None' = None,
         if method is CertifyMethod.PAPER:
             raise ModelError(f"{where}: certify.mad > 0 needs the discrete method (the paper's "
                              'method certifies no delay); use method best or discrete')
-        if reason is not None or model.protocol.name in ('RR', 'TOD', 'persistent') and \
+        if reason is not None or model.protocol.name in ('TOD', 'persistent') and \
                 len(model.nodes) > 1:
             raise ModelError(f'{where}: certify.mad > 0: delays are certified by the discrete '
-                             'method for linear sampled-data loops only')
+                             'method for linear sampled-data and round-robin loops only')
     max_trials = model.max_trials if max_trials is None else int(max_trials)
     merges = model.merges if merges is None else bool(merges)
     return replace(model, method=method, h_min_s=h_min_s, mad_s=mad_s, max_trials=max_trials,

@@ -17,6 +17,8 @@ sequence in that range (Donkers et al. 2011; Fujioka 2009). Supported here:
 - sampled data with a delay :math:`0 \le d \le \min(h, d_{\max})` on the lifted state
   :math:`(x_k, \hat y_{k-1})`, :math:`h \in [h_{\min}, h_{\max}]`; one point per MAD of
   ``mad_s`` (a MATI-MAD trade-off curve);
+- round robin with a delay, on the lifted state :math:`(x_k, \hat v_{k-1})` where only the
+  sending node's held value is refreshed (:mod:`mati_monitor.certify.discrete._rr_delay`);
 - TOD, :math:`h \in [h_{\min}, h_{\max}]`, one common :math:`P` and S-procedure multipliers
   (:mod:`mati_monitor.certify.discrete._tod`); its search's upper bound is a constant interval
   with a non-decaying TOD trajectory (:func:`~mati_monitor.certify.discrete._tod.
@@ -84,6 +86,7 @@ from mati_monitor.certify.discrete._graphs import (
 )
 from mati_monitor.certify.discrete._proof import Proof, covers, prove_family, recheck
 from mati_monitor.certify.discrete._result import DiscretePoint, DiscreteResult
+from mati_monitor.certify.discrete._rr_delay import RoundRobinDelayFamily
 from mati_monitor.certify.discrete._tod import TodFamily, tod_upper_bound
 from mati_monitor.errors import CertificationError
 
@@ -279,12 +282,20 @@ class DiscreteProblem:
         """Return the family for a MAD (program unit; 0 means no delay).
 
         ``lifted`` takes the delay family also for MAD 0 (a cross-check of the two
-        formulations: at MAD 0 both describe the same sampled loop).
+        formulations: at MAD 0 both describe the same sampled loop). Round robin with a delay
+        (or lifted) is :class:`~mati_monitor.certify.discrete._rr_delay.RoundRobinDelayFamily`.
         """
-        if mad > 0.0 and self.protocol != 'sampled-data':
+        if mad > 0.0 and self.protocol not in ('sampled-data', 'RR'):
             raise DiscreteNotSupportedError(
                 f'{self.model.name}: delays are supported by the discrete method for '
-                'sampled data only')
+                'sampled data and round robin only')
+        if self.protocol == 'RR' and (mad > 0.0 or lifted):
+            if self.merges:
+                raise DiscreteNotSupportedError(
+                    f'{self.model.name}: round robin with delays is certified for single '
+                    'senders only (no merges)')
+            return RoundRobinDelayFamily(self.abar, self.n_x, networked_signal_map(self.model),
+                                         self.model.nodes, self.rr_order, mad)
         if self.protocol == 'TOD':
             return TodFamily(self.abar, self.n_x, self.model.nodes)
         if self.protocol != 'sampled-data':
@@ -457,12 +468,13 @@ def certify_discrete(model: Model, *, mad_s=(0.0,), h_min_s=None, rr_order=None,
     model : Model
         A linear loop with protocol sampled-data, RR, persistent N or TOD.
     mad_s : sequence of float
-        Maximum allowable delays, one point each (sampled data; RR, persistent N and TOD
-        take only 0).
+        Maximum allowable delays, one point each (sampled data and RR, whose delay points
+        are for single senders; persistent N and TOD take only 0).
     h_min_s : float or sequence of float, optional
         Smallest intervals certified, one point each. Default: 0 for sampled data without
         delay (one point), else :data:`H_MIN_FRACTIONS` times the single-sender
-        constant-interval limit.
+        constant-interval limit (TOD: the RR limit of the same loop,
+        :meth:`DiscreteProblem.h_min_scale`).
     rr_order : sequence of int, optional
         Round-robin order (default ascending).
     max_trials : int, optional
@@ -539,8 +551,9 @@ def _certify(model, mad_s, h_min_s, rr_order, max_trials, merges) -> DiscreteRes
         chosen = h_mins if needs_min else (0.0,)
         for h_min in chosen:
             for m in flags:
-                if m and not single.merges and merges_at_smallest and h_min != min(chosen):
-                    continue
+                if m and not single.merges and (mad > 0.0 or merges_at_smallest
+                                                and h_min != min(chosen)):
+                    continue    # merges: without delay, by default at the smallest h_min
                 prob = problems[m]
                 found = _point(prob, mad, h_min, uppers[m], max_trials)
                 points.append(replace(found, protocol=prob.protocol, merges=prob.merges))
