@@ -14,6 +14,7 @@ import sys
 from fractions import Fraction
 from pathlib import Path
 
+import numpy as np
 import pytest
 from test_replay import BASE, MS, TYPES, _cdr, _json
 
@@ -104,11 +105,16 @@ def test_method_selection(tmp_path):
     assert 'tau discrete' in proc.stdout and 'constant-interval limit' in proc.stdout
 
 
-def test_polynomial_and_tod_loops_have_no_discrete_key():
-    for name in ('example1', 'example2_tod'):
-        doc = _certify_json(CONFIG / f'{name}.yaml')
-        assert 'discrete' not in doc
-        assert all(r['best']['method'] == 'hertneck2021' for r in doc['results'])
+def test_polynomial_loops_have_no_discrete_key_tod_loops_have_one():
+    doc = _certify_json(CONFIG / 'example1.yaml')
+    assert 'discrete' not in doc
+    assert all(r['best']['method'] == 'hertneck2021' for r in doc['results'])
+    assert [c['method'] for c in doc['certificates']] == ['hertneck2021']
+    # TOD: the S-procedure certificate (issue 18) beside the paper's, both held.
+    doc = _certify_json(CONFIG / 'example2_tod.yaml', '--max-trials', '0')
+    assert doc['discrete']['protocol'] == 'TOD'
+    assert all(not p['merges'] for p in doc['discrete']['points'])
+    assert {c['method'] for c in doc['certificates']} == {'discrete', 'hertneck2021'}
 
 
 @pytest.mark.parametrize('args, message', [
@@ -250,14 +256,18 @@ def test_plan_uses_the_best_certified_mati():
     model = load_model(CONFIG / 'example2_rr.yaml')
     discrete, origin = load_or_certify_discrete(model)
     assert origin == 'cache'                          # the plan filled the cache
-    (point,) = discrete.points
+    # The default h_min list (1/64 and 1/1024 of the limit): one single-sender point each.
+    point, small = discrete.points
+    assert small.h_min_s < point.h_min_s and small.mati_s < point.mati_s
+    assert not point.merges and not small.merges and point.protocol == 'RR'
     paper = require(load_or_certify(model, (0.1,))[0], 0.1).improved
     assert plan.method == 'discrete' and plan.certificates[0].mati_s == point.mati_s
     assert point.mati_s > paper.mati_s and plan.delta is None and plan.verified == 'numeric'
-    # Floored to a whole ns exactly; the paper's certificate is kept beside it.
+    # Floored to a whole ns exactly; every certificate is kept (the monitor holds all).
     assert plan.mati_ns == ns_floor(point.mati_s) and plan.mati_ns <= point.mati_s * NS_PER_S
-    assert [b.method for b in plan.certificates] == ['discrete', 'hertneck2021']
-    assert plan.certificates[1].mati_ns == ns_floor(paper.mati_s)
+    assert [b.method for b in plan.certificates] == ['discrete', 'discrete', 'hertneck2021']
+    assert plan.certificates[2].mati_ns == ns_floor(paper.mati_s)
+    assert [b.merges for b in plan.certificates] == [False, False, True]
     # h_min: never below the certified one once in ns; no MAD (delay-free certificate).
     assert plan.h_min_s >= point.h_min_s > 0 and plan.mad_s is None
     settings = monitor_for(plan).settings
@@ -271,7 +281,9 @@ def test_plan_method_paper_and_tod(tmp_path):
     assert paper.method.startswith('hertneck2021 k=') and paper.h_min_s is None
     assert paper.mati_s == pytest.approx(0.19959, abs=2e-5)       # NOTES 1.6, RR
     tod = plan_loop(_loop(CONFIG / 'example2_tod.yaml'))
-    assert tod.method.startswith('hertneck2021') and tod.h_min_s is None
+    assert tod.method == 'discrete' and tod.h_min_s > 0.0
+    assert tod.certificates[-1].method == 'hertneck2021'
+    assert tod.certificates[-1].h_min_ns is None and not tod.protocol_checked
 
 
 def test_plan_checks_the_mad_of_the_point_it_uses(tmp_path):
@@ -319,28 +331,32 @@ def _loops_file(tmp_path, model, topics):
     return path
 
 
-def test_replay_latches_warn_on_an_interval_below_h_min(tmp_path, capsys):
+def test_replay_judges_an_interval_below_h_min_against_every_certificate(tmp_path, capsys):
     topics = ('/t/x1', '/t/x2')
-    steps = [100 * MS] * 10 + [5 * MS] + [100 * MS] * 10      # 5 ms < h_min (16.2 ms)
-    stamps, stamp = [], BASE
-    for step in [0] + steps:
-        stamp += step
-        stamps.append(stamp)
-    messages = [(topics[n % 2], s) for n, s in enumerate(stamps)]     # RR order 0, 1
     config = _loops_file(tmp_path, CONFIG / 'example2_rr.yaml', topics)
-    code, doc, err = _json(capsys, _bag(tmp_path / 'short.mcap', messages), '--config', config)
+
+    def replay(steps):
+        stamps = BASE + np.concatenate(([0], np.cumsum(steps)))
+        messages = [(topics[n % 2], int(s)) for n, s in enumerate(stamps)]  # RR order 0, 1
+        return _json(capsys, _bag(tmp_path / 'run.mcap', messages), '--config', config)
+
+    # 5 ms is below the 16.2 ms h_min but above the 1 ms one: covered, OK.
+    code, doc, _ = replay([100 * MS] * 10 + [5 * MS] + [100 * MS] * 10)
     (loop,) = doc['loops']
-    assert loop['method'] == 'discrete' and loop['violations'] == []
-    # The JSON says which h_min it checked (the plan's, a whole ns rounded up) and no MAD.
+    assert loop['method'] == 'discrete' and loop['violations'] == [] and code == 0
     assert loop['h_min_s'] is not None and 0.005 < loop['h_min_s'] < 0.1
-    assert loop['mad_s'] is None
-    assert loop['short_intervals'] == 1 and loop['warnings'] >= 1
-    assert loop['order_errors'] == 0
-    assert code == 1 and doc['verdict']['exit_code'] == 1        # a broken assumption
-    # The same loop without the short interval is OK.
-    fine = [(topics[n % 2], BASE + n * 100 * MS) for n in range(21)]
-    code, doc, _ = _json(capsys, _bag(tmp_path / 'fine.mcap', fine), '--config', config)
-    assert code == 0 and doc['loops'][0]['short_intervals'] == 0
+    assert loop['mad_s'] is None and loop['short_intervals'] == 0
+    # 0.5 ms after 0.3 s intervals (which only the discrete certificates cover): below every
+    # discrete h_min, and the paper's certificate left the segment at the first 0.3 s.
+    code, doc, _ = replay([300 * MS] * 10 + [MS // 2] + [300 * MS] * 10)
+    (loop,) = doc['loops']
+    assert code == 1 and [v['kind'] for v in loop['violations']] == ['short']
+    assert loop['short_intervals'] == 1 and loop['order_errors'] == 0
+    assert loop['violations'][0]['limit_s'] == min(
+        c['h_min_s'] for c in loop['certificates'] if c['h_min_s'])
+    # The same 0.5 ms among 0.1 s intervals: the paper's certificate covers it.
+    code, doc, _ = replay([100 * MS] * 10 + [MS // 2] + [100 * MS] * 10)
+    assert code == 0 and doc['loops'][0]['covered_by'][0].startswith('paper')
 
 
 def test_replay_checks_delays_against_the_mad(tmp_path, capsys):
@@ -353,9 +369,14 @@ def test_replay_checks_delays_against_the_mad(tmp_path, capsys):
     code, doc, _ = _json(capsys, _bag(tmp_path / 'late.mcap', messages, delays), '--config',
                          config)
     (loop,) = doc['loops']
-    assert loop['method'] == 'discrete' and loop['violations'] == []
-    assert loop['delay_warnings'] == 1 and loop['short_intervals'] == 0
-    assert loop['mad_s'] == 0.2
+    # d_k <= min(h_k, MAD) is the discrete certificate's hypothesis (the paper's, without a
+    # MAD, assumes no delay): the 0.25 s delay leaves every certificate, a violation.
+    assert loop['method'] == 'discrete' and loop['mad_s'] == 0.2
+    (item,) = loop['violations']
+    assert item['kind'] == 'delay' and item['interval_ns'] == 250 * MS
+    assert item['limit_s'] == 0.2 and item['stamp_ns'] == BASE + 6 * 300 * MS
+    assert loop['delay_violations'] == 1 and loop['delay_warnings'] == 0
+    assert loop['short_intervals'] == 0
     assert loop['max_delay_s'] == pytest.approx(0.25)
     assert code == 1
 
