@@ -13,6 +13,7 @@ from scipy.linalg import expm
 
 from mati_monitor.certify._model import load_model, with_protocol
 from mati_monitor.certify._point import Verified
+from mati_monitor.certify._protocol import make_protocol
 from mati_monitor.certify._protocol import persistent as persistent_protocol
 from mati_monitor.certify.discrete._expm_bounds import single_blas_thread
 from mati_monitor.certify.discrete._problem import (
@@ -234,15 +235,19 @@ def test_batch_reactor_rr_above_the_limit_is_not_proven():
 
 
 def test_unsupported_protocols_refuse():
-    # TOD is supported (test_discrete_tod); persistent N is not.
-    persistent = with_protocol(_model('example2_rr'), persistent_protocol(3, 2))
-    with pytest.raises(DiscreteNotSupportedError, match='persistent is not supported'):
-        DiscreteProblem(persistent)
+    # TOD (test_discrete_tod) and persistent N (test_discrete_automaton) are supported; a
+    # custom protocol is not (its constants say nothing about its schedules).
+    custom = with_protocol(_model('example2_rr'),
+                           make_protocol({'lambda': 0.5, 'M_W': 1.5, 'alpha_W': 1.0}, 2))
+    with pytest.raises(DiscreteNotSupportedError, match='custom is not supported'):
+        DiscreteProblem(custom)
+    assert DiscreteProblem(with_protocol(_model('example2_rr'),
+                                         persistent_protocol(3, 2))).protocol == 'persistent'
     with pytest.raises(DiscreteNotSupportedError, match='linear'):
         DiscreteProblem(_model('example1'))
-    # delays: sampled data and round robin (test_discrete_rr_delay), not TOD
-    with pytest.raises(DiscreteNotSupportedError, match='sampled data and round robin only'):
-        DiscreteProblem(_model('example2_tod')).family(0.1, 1.0)
+    with pytest.raises(DiscreteNotSupportedError, match='round robin with delays is certified '
+                                                        'for single senders only'):
+        DiscreteProblem(_model('example2_rr'), merges=True).family(0.1, 1.0)
 
 
 # -- simulations of the real loop --------------------------------------------------------

@@ -31,7 +31,9 @@ def _loop(model, tmp_path=None, **extra):
 def _persistent_model(tmp_path, n):
     text = (CONFIG / 'example2_rr.yaml').read_text()
     path = tmp_path / f'p{n}.yaml'
-    path.write_text(text.replace('protocol: RR', f'protocol: {{persistent: {n}}}'))
+    # The discrete search's ladder only (max_trials 0): its first proof is the point here.
+    path.write_text(text.replace('protocol: RR', f'protocol: {{persistent: {n}}}')
+                    + '  max_trials: 0\n')
     return path
 
 
@@ -40,7 +42,10 @@ def test_tod_plan_says_the_protocol_is_not_checked_and_grades_by_persistence():
     plan = plan_loop(_loop('example2_tod.yaml', max_delay_s=0.005, stamp_tolerance_s=0.2),
                      log=logs.append)
     assert plan.protocol.name == 'TOD' and plan.protocol_checked is False
-    assert plan.persistent_n is None and plan.h_min_s is None and plan.mad_s is None
+    # TOD's discrete certificate (S-procedure) is the best; the paper's is held beside it.
+    assert plan.method == 'discrete' and plan.h_min_s > 0.0
+    assert plan.persistent_n is None and plan.mad_s is None
+    assert plan.certificates[-1].method == 'hertneck2021'
     assert plan.config.max_delay_ns == 5_000_000 and plan.config.stamp_tolerance_ns == 200_000_000
     assert [n for n, _ in plan.mati_by_n] == list(range(2, 3 + PERSISTENCE_SPAN))
     by_n = {n: mati_ns / 1e9 for n, mati_ns in plan.mati_by_n}
@@ -67,7 +72,11 @@ def test_rr_and_persistent_plans(tmp_path):
     assert dict(rr.mati_by_n)[2] == certified_ns(require(paper, 0.1).improved.mati_s)
     p3 = plan_loop(_loop(_persistent_model(tmp_path, 3)))
     assert p3.protocol.name == 'persistent' and p3.persistent_n == 3 and p3.protocol_checked
-    assert dict(p3.mati_by_n)[3] == p3.mati_ns
+    # The discrete certificate on the counter automaton is the best (NOTES 1.8: about 0.65 s
+    # against the paper's 0.0965 s); mati_by_n grades with the paper's method.
+    assert p3.method == 'discrete' and p3.mati_s > 0.6
+    paper_bound = next(b for b in p3.certificates if b.method == 'hertneck2021')
+    assert dict(p3.mati_by_n)[3] == paper_bound.mati_ns
     assert dict(p3.mati_by_n) == pytest.approx(dict(rr.mati_by_n), rel=1e-9)
 
 
