@@ -191,6 +191,47 @@ def test_three_node_rr_merges(tmp_path):
     # A merges proof at 0.4 s must fail (the schedule above is admissible).
     proof, _ = DiscreteProblem(model, merges=True).prove(0.4, 0.0, 0.01)
     assert not proof.ok
+    # The monitor with the single-sender and the merges certificate (issue 18 item 2).
+    (single,) = certify_discrete(model, h_min_s=0.01, merges=(False,), max_trials=0).points
+    assert not single.merges and point.mati_s < single.mati_s < 0.4
+    _monitor_the_merged_schedule(single, point)
+
+
+def _monitor_the_merged_schedule(single, merged):
+    from mati_monitor.certify import certified_ns
+    from mati_monitor.monitor import ChannelSpec, Hypotheses, LoopMonitor, MonitorSettings
+
+    certs = (Hypotheses('single', certified_ns(single.mati_s), 10_000_000, False),
+             Hypotheses('merges', certified_ns(merged.mati_s), 10_000_000, True))
+    chans = [ChannelSpec(f'/n{i}', i) for i in range(3)]
+
+    def run(step_s, pattern, count=40):
+        mon = LoopMonitor('rr3', chans, MonitorSettings(
+            mati_ns=certs[0].mati_ns, certificates=certs, rr_order=(0, 1, 2),
+            start_when_all_channels=False))
+        events, stamp = [], 10**18
+        for k in range(count):
+            for node in pattern[k % len(pattern)]:
+                events += mon.observe(stamp, node, stamp)
+            stamp += round(step_s * 1e9)
+        events += mon.flush()
+        return mon.status(mon.newest_ns), [e.kind for e in events
+                                           if type(e).__name__ == 'Violation']
+
+    merged_schedule, round_robin = ((0,), (1, 2)), ((0,), (1,), (2,))
+    # NOTES 1.8's schedule at 0.4 s: above every certificate, a violation at each interval.
+    status, kinds = run(0.4, merged_schedule)
+    assert status.violations == 39 and set(kinds) == {'interval'}
+    # Between the two MATIs: single senders are covered by the single-sender certificate;
+    # with merges the intervals drop the merges certificate and the merge leaves the other.
+    between = 0.5 * (single.mati_s + merged.mati_s)
+    status, kinds = run(between, round_robin)
+    assert status.violations == 0 and status.covered_by == ('single',)
+    status, kinds = run(between, merged_schedule)
+    assert status.violations > 0 and 'merge' in kinds and status.merge_violations > 0
+    # Below the merges certificate's MATI the merged schedule is covered.
+    status, kinds = run(0.9 * merged.mati_s, merged_schedule)
+    assert status.violations == 0 and status.covered_by == ('merges',)
 
 
 def _simulate(model, steps, rng, choose, xi0=None):
