@@ -153,7 +153,7 @@ def _point(prob, proof, h_min_s, mad_s=MAD):
             'cells': [[c.piece, c.h0, c.h1, c.s0, c.s1] for c in proof.cells],
             'time_scale': prob.omega}
     return DiscretePoint(mad_s, H_MAX, h_min_s, Verified.NUMERIC, proof.lmis, proof.rounds,
-                         proof.seconds, proof.status, cert)
+                         proof.seconds, proof.status, cert, protocol='RR', merges=False)
 
 
 def test_a_delay_lowers_the_mati(model, rr_point, mad_proof):
@@ -184,10 +184,10 @@ def test_recheck_and_store(model, rr_point, mad_proof):
     assert not prob.recheck(DiscretePoint(**{**point.__dict__, 'certificate': short}))
     # stored and loaded: rechecked; the MAD list is part of the cache key
     delayed = with_certify_inputs(model, mad_s=(MAD,), h_min_s=rr_point.h_min_s)
-    inputs = DiscreteInputs(rr_point.h_min_s, (MAD,))
+    inputs = DiscreteInputs((rr_point.h_min_s,), (MAD,))
     result = DiscreteResult('RR', prob.rr_order, None, (point,))
     assert recheck_result(delayed, inputs, result_to_json(delayed, inputs, result)) is not None
-    free = DiscreteInputs(rr_point.h_min_s, (0.0,))
+    free = DiscreteInputs((rr_point.h_min_s,), (0.0,))
     assert discrete_cache_path(delayed, inputs) != discrete_cache_path(delayed, free)
 
 

@@ -180,17 +180,6 @@ def _plant_stats(path: Path) -> dict:
         return {}
 
 
-def _measuring_start(nodes: np.ndarray) -> int:
-    """Index of the transmission at which every node has sent once (the monitor's start)."""
-    seen: set[int] = set()
-    wanted = set(nodes.tolist())
-    for index, node in enumerate(nodes.tolist()):
-        seen.add(node)
-        if seen == wanted:
-            return index
-    return 0
-
-
 def _opt(value) -> float | None:
     return None if value is None or not math.isfinite(value) else float(value)
 
@@ -199,8 +188,8 @@ def analyse(out: Path, plan, final: LoopView | None, codes: dict, failure: str |
             interrupted: bool, args) -> DemoResult:
     """Compare the monitor's last status with the schedule; plot; write ``summary.json``."""
     full = _read_schedule(out / 'schedule.csv')
-    start = _measuring_start(full['node'])
-    sched = {key: values[start:] for key, values in full.items()}
+    # The monitor measures from the first transmission (issue 18), whichever node sent it.
+    sched = full
     stamps = sched['stamp_ns']
     intervals = np.diff(stamps)
     mati_ns = plan.mati_ns

@@ -134,6 +134,10 @@ class RoundRobinDelayFamily:
         self.d_max = float(d_max)
         self.order = tuple(order)
         self.modes = len(self.order)
+        # The proof's interface (mati_monitor.certify.discrete._proof): one condition per
+        # position (its edge to the next), one P per position.
+        self.edges = tuple(range(self.modes))
+        self.states = self.modes
         self.keeps, self.helds = [], []
         for node in self.order:
             rows = [n_x + r for r in nodes[node]]
