@@ -207,9 +207,11 @@ def test_printed_values_never_exceed_the_certified_ones(path, capsys):
     """Every MATI in the table <= its JSON value (gamma, L, h_min >=; improvement <=)."""
     # The discrete search's ladder only (no bisection): the rounding claim holds for any value
     # proven, and the batch reactor's full search would cost the suite a minute.
-    assert main(['certify', str(path), '--max-trials', '0']) == 0
+    # The batch reactor: one h_min (its default second one, 64 us, costs the suite a minute).
+    extra = ['--h-min', '0.00103'] if path.stem == 'batch_reactor_rr' else []
+    assert main(['certify', str(path), '--max-trials', '0', *extra]) == 0
     out = capsys.readouterr().out
-    assert main(['certify', str(path), '--max-trials', '0', '--json']) == 0  # the cache
+    assert main(['certify', str(path), '--max-trials', '0', '--json', *extra]) == 0  # cache
     doc = json.loads(capsys.readouterr().out)
     rows, discrete_rows = _table_rows(out)
     assert len(rows) == len(doc['results'])

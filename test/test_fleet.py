@@ -38,7 +38,15 @@ from mati_monitor.fleet._outputs import write_atomic
 from mati_monitor.units import NS_PER_S
 
 REPO = Path(__file__).resolve().parents[1]
-MODEL = REPO / 'config' / 'example2_tod.yaml'   # certified MATI about 0.28 s at delta 0.1
+# Example 2 with TOD, the paper's method only: certified MATI about 0.28 s at delta 0.1 (its
+# discrete certificate, 0.5046 s, would be above the planned gaps).
+MODEL_SOURCE = REPO / 'config' / 'example2_tod.yaml'
+
+
+def _paper_model(tmp: Path) -> Path:
+    path = tmp / 'example2_tod.yaml'
+    path.write_text(MODEL_SOURCE.read_text().rstrip() + '\n  method: paper\n')
+    return path
 REGULAR = 100 * MS
 GAP = 500 * MS         # above the certified MATI
 NEAR = 200 * MS        # below it (0.71 x)
@@ -139,7 +147,7 @@ def fleet(tmp_path_factory):
     tmp = tmp_path_factory.mktemp('fleet')
     bags = tmp / 'bags'
     shown = _write_fleet(bags)
-    config = write_config(tmp / 'loops.yaml', model=MODEL, delta=0.1)
+    config = write_config(tmp / 'loops.yaml', model=_paper_model(tmp), delta=0.1)
     log = tmp / 'local.log'
     out = tmp / 'local'
     proc = subprocess.run(

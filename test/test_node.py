@@ -146,9 +146,13 @@ def test_certified_mati_from_model(running, tmp_path, config_dir):
     _stream(probe, 4, 0.03)
     _, msg = probe.wait_status(lambda m: loop_status(m, 'lp') is not None)
     kv = values(loop_status(msg, 'lp'))
-    assert float(kv['mati_s']) == pytest.approx(0.2817, rel=5e-3)
-    assert kv['verified'] == 'exact' and kv['protocol'] == 'TOD'
-    assert kv['method'].startswith('hertneck2021 k=')
+    # TOD's discrete certificate (0.5046 s, S-procedure) and the paper's (0.2817 s) are both
+    # held; the stream's 30 ms intervals keep both, the status shows the larger.
+    assert float(kv['mati_s']) == pytest.approx(0.5046, rel=5e-3)
+    assert kv['verified'] == 'numeric' and kv['protocol'] == 'TOD'
+    assert kv['method'] == 'discrete'
+    assert kv['covered_by'].startswith('discrete h_min=') and 'paper tau=0.2817 s' in \
+        kv['covered_by']
 
 
 def test_sigterm_exits_cleanly(tmp_path):
@@ -315,22 +319,21 @@ def test_discovered_headerless_type_fails_only_that_channel(tmp_path):
     assert len(errors) == 1 and '/t/x2' in errors[0], out
 
 
-def test_silent_channel_keeps_the_loop_stale_and_is_named(running):
-    # Measuring starts only once every channel delivered (and matched a publisher): until
-    # then the loop is STALE, no interval counts, and the status names the silent channel.
+def test_silent_channel_warns_and_is_named_while_the_loop_is_measured(running):
+    # The first message starts the loop (issue 18): its intervals count; until every
+    # channel has delivered the loop is WARN and the status names the silent channel.
     _, probe = running()
     _stream(probe, 10, 0.03, topics=('/t/x1',))
     _, msg = probe.wait_status(lambda m: loop_status(m, 'lp') is not None
                                and int(values(loop_status(m, 'lp'))['/t/x1/messages']) >= 5)
     status = loop_status(msg, 'lp')
-    assert _level(msg) == 'STALE'
+    assert _level(msg) in ('WARN', 'ERROR')    # ERROR once the stream's end is a silence
     assert 'waiting for a first message on /t/x2' in status.message
-    assert '/t/x1' not in status.message
     # The probe publishes /t/x2, it just sends nothing.
     assert '(no publisher)' not in status.message
     kv = values(status)
-    assert kv['transmissions'] == '0' and kv['started'] == 'false'
-    assert kv['last_interval_s'] == 'n/a' and kv['violations'] == '0'
+    assert int(kv['transmissions']) >= 5 and kv['started'] == 'false'
+    assert kv['last_interval_s'] != 'n/a'
 
 
 def test_channel_without_publisher_is_named_so(running, tmp_path):
@@ -346,7 +349,7 @@ def test_channel_without_publisher_is_named_so(running, tmp_path):
     status = loop_status(msg, 'lp')
     assert 'waiting for a first message on /t/none (no publisher)' in status.message
     assert values(status)['/t/none/publishers'] == '0'
-    assert _level(msg) == 'STALE'
+    assert _level(msg) in ('WARN', 'ERROR')
 
 
 def test_status_shows_the_length_of_an_ended_silence(running):

@@ -4,8 +4,9 @@ Example 2 under round robin (``config/loops_demo_rr.yaml``): the monitor holds t
 certificates (each with its h_min) and the paper's (no h_min). Bags of PointStamped messages
 alternating the two nodes, with planned stamps, so every figure is known:
 
-- 1000 messages 10 ms apart: below every discrete h_min, inside the paper's certificate:
-  covered, OK, exit 0, and ``covered_by`` names the paper's certificate;
+- 1000 messages 10 ms apart: below the first discrete h_min (16.2 ms), above the second
+  (1.01 ms): covered, OK, exit 0, ``covered_by`` names the covering certificates; 0.5 ms
+  apart: covered by the paper's certificate alone;
 - stretches of 0.5 ms and of 0.9 s intervals: each stretch is covered by some certificate,
   but no certificate covers a segment that holds both: violations, exit 1;
 - a first interval of 0.95 s (above every certificate's MATI), then 50 ms: the violation is
@@ -64,25 +65,35 @@ def _bag(path, steps_ns):
     return path
 
 
-def test_a_safe_100_hz_loop_is_covered_by_the_paper_certificate(tmp_path, replay):
+def test_a_safe_100_hz_loop_is_covered(tmp_path, replay):
+    # Issue 18 item 1: the box of h_min 16.2 ms does not cover 10 ms; the one of h_min 1/1024
+    # of the limit (1.01 ms) does, and so does the paper's (no h_min): covered, OK.
     code, doc, _ = replay(_bag(tmp_path / 'rr100.mcap', [10 * MS] * 999))
     (loop,) = doc['loops']
     assert code == 0 and doc['verdict']['ok'], doc['verdict']
     assert loop['violations'] == [] and loop['short_intervals'] == 0
-    certs = {cert['method']: cert for cert in loop['certificates']}
-    paper, discrete = certs['hertneck2021'], certs['discrete']
-    # Every discrete certificate needs h_min > 10 ms here; the paper's needs none.
-    assert all(cert['h_min_s'] > 0.010 for cert in loop['certificates']
-               if cert['method'] == 'discrete')
-    assert paper['h_min_s'] is None and paper['covered'] and paper['merges']
-    assert not discrete['covered'] and discrete['left_at_stamp'] == (BASE + 10 * MS) / NS_PER_S
-    assert loop['covered_by'] == [paper['label']] and paper['label'].startswith('paper tau=')
-    assert discrete['mati_s'] > paper['mati_s']   # the monitored MATI follows the cover
-    assert doc['verdict']['line'].endswith(f'covered: example2 by {paper["label"]}')
-    for cert in loop['certificates']:
+    certs = loop['certificates']
+    for cert in certs:
         assert set(cert) >= {'method', 'mati_s', 'h_min_s', 'mad_s', 'protocol', 'merges',
                              'covered', 'left_at_stamp'}
         assert cert['protocol'] == 'RR'
+    wide, fine, paper = certs
+    assert wide['h_min_s'] > 0.010 > fine['h_min_s'] > 0.001 and paper['h_min_s'] is None
+    assert not wide['covered'] and wide['left_at_stamp'] == (BASE + 10 * MS) / NS_PER_S
+    assert fine['covered'] and paper['covered'] and paper['merges'] and not fine['merges']
+    assert wide['mati_s'] > fine['mati_s'] > paper['mati_s']
+    # covered_by names them best first; the verdict line names the best.
+    assert loop['covered_by'] == [fine['label'], paper['label']]
+    assert fine['label'].startswith('discrete h_min=0.00101') and 'tau=0.878' in fine['label']
+    assert doc['verdict']['line'].endswith(f'covered: example2 by {fine["label"]}')
+
+
+def test_a_faster_loop_is_covered_by_the_paper_certificate(tmp_path, replay):
+    # 0.5 ms intervals: below every discrete h_min, inside the paper's certificate.
+    code, doc, _ = replay(_bag(tmp_path / 'fast.mcap', [MS // 2] * 999))
+    (loop,) = doc['loops']
+    assert code == 0 and loop['violations'] == []
+    assert len(loop['covered_by']) == 1 and loop['covered_by'][0].startswith('paper tau=')
 
 
 def test_stretches_no_single_certificate_covers_are_violations(tmp_path, replay):

@@ -67,17 +67,20 @@ def status_message(level: Level, now_ns: int, *, mati_ns: int, warn_ns: int,
         if waiting_for:
             text += f'; waiting for a first message on {", ".join(waiting_for)}'
         return text + _rejected(rejected)
+    # A channel still awaited is named at every level (the loop is measured meanwhile).
+    waiting = '' if not waiting_for else \
+        f'; waiting for a first message on {", ".join(waiting_for)}'
     if level is Level.ERROR:
         if gap is not None and gap > mati_ns:
             text = (f'ERROR: silence {format_ns_up(gap)} s > {mati} since '
                     f'{format_stamp(newest_ns)}')
         else:
             text = _describe_error(last_error, mati)
-        return f'{text}; {violations} violation(s) in total' + _rejected(rejected)
+        return f'{text}; {violations} violation(s) in total' + waiting + _rejected(rejected)
     if level is Level.WARN:
         if gap is not None and gap >= warn_ns:
             return (f'WARN: silent for {format_ns_up(gap)} s >= {warn_ratio:g} '
-                    f'x {mati} since {format_stamp(newest_ns)}')
+                    f'x {mati} since {format_stamp(newest_ns)}' + waiting)
         if waiting_for:
             text = f'WARN: waiting for a first message on {", ".join(waiting_for)}'
             return text if last_warn is None else \
