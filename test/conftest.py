@@ -5,6 +5,7 @@ here, before any test imports rclpy, and inherited by the node processes tests s
 """
 
 import os
+import shutil
 import sys
 from pathlib import Path
 
@@ -17,10 +18,31 @@ REPO = Path(__file__).resolve().parents[1]
 CONFIG = REPO / 'config'
 
 
+@pytest.fixture(scope='session')
+def _session_cache(tmp_path_factory) -> Path:
+    """Certificates computed by earlier tests of the session (the cache files they left)."""
+    return tmp_path_factory.mktemp('session_cache')
+
+
 @pytest.fixture(autouse=True)
-def _isolated_cache(tmp_path, monkeypatch):
-    """Keep certificate caches of tests out of the user's cache directory."""
-    monkeypatch.setenv('MATI_CACHE_DIR', str(tmp_path / 'cache'))
+def _isolated_cache(tmp_path, monkeypatch, _session_cache):
+    """Keep certificate caches of tests out of the user's cache directory.
+
+    Each test gets its own cache (``tmp_path / 'cache'``, also what the node tests pass to
+    their processes), filled with the certificates earlier tests of the session computed: a
+    cached certificate is rechecked on load, so this only saves the cold searches (minutes
+    over the suite). The tests of the cache itself use directories of their own.
+    """
+    cache = tmp_path / 'cache'
+    cache.mkdir(exist_ok=True)
+    for path in _session_cache.glob('*.json'):
+        shutil.copyfile(path, cache / path.name)
+    monkeypatch.setenv('MATI_CACHE_DIR', str(cache))
+    yield
+    for path in cache.glob('*.json'):
+        target = _session_cache / path.name
+        if not target.exists():
+            shutil.copyfile(path, target)
 
 
 @pytest.fixture

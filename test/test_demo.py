@@ -109,9 +109,10 @@ def test_analysis_counts_intervals_and_late_deliveries(tmp_path):
         t0 + 200 * ms,)
     assert result.late_deliveries == 1 and result.late_delivery_starts_ns == (t0 + 550 * ms,)
     assert result.expected_violations == 2 and result.match
-    # Measuring starts at the transmission that completes the set of nodes (node 1 at
-    # t0 + 200 ms): the first one is not compared, like the monitor does not count it.
-    assert result.compared_transmissions == 4 and result.compared_intervals == 3
+    # Measuring starts at the first transmission (issue 18), as the monitor does: the
+    # five stamped up to the last status, their four intervals closed by then (the status
+    # counted 4 transmissions: the fifth's interval is not yet released).
+    assert result.compared_transmissions == 5 and result.compared_intervals == 3
     assert result.interval_max_s == pytest.approx(0.35)
     assert result.max_abs_x == pytest.approx(np.hypot(1.0, 0.5))
     assert json.loads((out / 'summary.json').read_text())['expected_violations'] == 2
