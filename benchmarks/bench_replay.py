@@ -174,9 +174,8 @@ def main(argv: list[str] | None = None) -> int:
               f'{bag.stat().st_size / 1e6:.1f} MB, {bag}'
               + (f' (written in {written:.1f} s, not timed)' if written else ' (reused)'))
 
-        # Measuring starts at the second message, which completes the set of topics
-        # (start_when_all_channels): its intervals are those after it.
-        steps = planned_steps(count)[1:]
+        # Measuring starts at the first message (issue 18): every interval counts.
+        steps = planned_steps(count)
         planned_violations = int(np.count_nonzero(steps > MATI_S * 1e9))
         planned_warnings = int(np.count_nonzero((steps >= 0.8 * MATI_S * 1e9)
                                                 & (steps <= MATI_S * 1e9)))
@@ -185,10 +184,10 @@ def main(argv: list[str] | None = None) -> int:
         import json
         loop = json.loads(text)['loops'][0]
         if (len(loop['violations']) != planned_violations or loop['warnings'] !=
-                planned_warnings or loop['transmissions'] != count - 1):
+                planned_warnings or loop['transmissions'] != count):
             sys.exit(f'wrong verdict: {len(loop["violations"])} violations, '
                      f'{loop["warnings"]} warnings, {loop["transmissions"]} transmissions; '
-                     f'planned {planned_violations}, {planned_warnings}, {count - 1}')
+                     f'planned {planned_violations}, {planned_warnings}, {count}')
 
         start = time.perf_counter()
         child = subprocess.run([sys.executable, '-m', 'mati_monitor.cli', 'replay', str(bag),
