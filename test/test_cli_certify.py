@@ -293,8 +293,11 @@ def _persistent_model(tmp_path, n):
     return path
 
 
-def test_persistent_protocol(tmp_path, config_dir, capsys):
+def test_persistent_protocol(tmp_path, config_dir, capsys, monkeypatch):
     """Example 2: persistent 2 certifies RR's MATI; persistent 3 is certified exactly."""
+    # Both computed here, alike (a certificate cached by another test may come from a search
+    # over other deltas, equal to ~1e-10 only).
+    monkeypatch.setenv('MATI_CACHE_DIR', str(tmp_path / 'own_cache'))
     args = ['--delta', '0.1', '--json']
     assert main(['certify', str(config_dir / 'example2_rr.yaml'), *args]) == 0
     rr = json.loads(capsys.readouterr().out)

@@ -428,6 +428,8 @@ def test_discovery_rules(tmp_path):
 
 
 def test_interrupted_write_leaves_no_file(tmp_path):
+    tmp_path = tmp_path / 'out'     # a directory of its own (the fixture's cache is beside it)
+    tmp_path.mkdir()
     target = tmp_path / 'out.json'
 
     def write(stream):

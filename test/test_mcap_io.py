@@ -504,6 +504,8 @@ def test_recover_cleans_up_its_temporary_files_on_a_write_failure(tmp_path, monk
 
     from mati_monitor.bag import _writer as writer
 
+    tmp_path = tmp_path / 'out'     # a directory of its own (the fixture's cache is beside it)
+    tmp_path.mkdir()
     source = _write(tmp_path / 'full.mcap', _sample(20))
 
     def full_disk(self):
