@@ -27,6 +27,7 @@ from hypothesis import strategies as st
 from mati_monitor.monitor import (
     ChannelSpec,
     GapClosed,
+    Hypotheses,
     Level,
     LevelChange,
     LoopMonitor,
@@ -137,6 +138,16 @@ def _streams(draw, window=False):
               'max_delay_ns': draw(st.none() | st.integers(0, tol)),
               'mad_ns': draw(st.none() | st.integers(0, tol)),
               'h_min_ns': draw(st.none() | st.integers(1, max(1, warn)))}
+    if draw(st.booleans()):
+        # Several certificates (issue 18): the segments, the covering set and its MATI.
+        # The first has the loop's MATI; the others are smaller, with their own h_min and
+        # merges (MAD-judged loops run through observe() whole: left out here).
+        certs = [Hypotheses('c0', mati, draw(st.integers(0, mati)), draw(st.booleans()))]
+        for number, (tau, h_min, merges) in enumerate(draw(st.lists(
+                st.tuples(st.integers(1, mati), st.integers(0, mati), st.booleans()),
+                min_size=1, max_size=3))):
+            certs.append(Hypotheses(f'c{number + 1}', tau, min(h_min, tau), merges))
+        config['certificates'] = tuple(certs)
     names = ['ok', 'ok', 'ok', 'warn', 'violation', 'far', 'dup', 'zero', 'shared', 'shared',
              'late', 'reset', 'same_channel', 'check', 'future', 'stale', 'ahead', 'short']
     width = 0

@@ -85,7 +85,7 @@ def cover_cut(mon, sent_at: np.ndarray, sent: np.ndarray, shared_at: int | None)
     cover = mon.intervals.cover
     found = []
     partial = cover.cur != cover.all  # a violation (a new segment) changes the set
-    if not cover.merges and (partial or cover.some_merge):
+    if not cover.merges:   # a merge narrows the set or is a violation: observe() judges it
         if shared_at is not None:
             found.append(shared_at)
         open_mask = mon.seq.tx_mask
