@@ -64,8 +64,8 @@ from mati_monitor.certify.discrete._expm_bounds import (
 )
 from mati_monitor.certify.discrete._graphs import Graph, cycle_graph, single_node_graph
 
-__all__ = ['Cell', 'SampledFamily', 'GraphFamily', 'RoundRobinFamily', 'DelayFamily',
-           'FLOAT_ALLOWANCE']
+__all__ = ['Cell', 'delay_cells', 'delay_split', 'SampledFamily', 'GraphFamily',
+           'RoundRobinFamily', 'DelayFamily', 'FLOAT_ALLOWANCE']
 
 #: Float-error allowance of a recomputed condition, relative to the norms of its terms: the
 #: products and the symmetric eigenvalue solver err by a few n * eps (n < 50, eps 2.2e-16,
@@ -102,6 +102,37 @@ class Cell:
         mid = 0.5 * (self.h0 + self.h1)
         return (Cell(self.piece, self.h0, mid, self.s0, self.s1),
                 Cell(self.piece, mid, self.h1, self.s0, self.s1))
+
+
+def delay_cells(d_max: float, h_lo: float, h_hi: float, count: int) -> list[Cell]:
+    """About ``count`` cells covering a delay region, per piece, ``s`` in halves.
+
+    The region ``h in [h_lo, h_hi]``, ``0 <= d <= min(h, d_max)`` is two pieces with
+    ``s in [0, 1]``: piece 0 (``h <= d_max``) ``d = s h``, piece 1 (``h >= d_max``)
+    ``d = s d_max`` (:func:`delay_split`); ``d_max = 0`` gives piece 1 with ``s = 0`` only.
+    """
+    out = []
+    s_parts = ((0.0, 0.0),) if d_max == 0.0 else ((0.0, 0.5), (0.5, 1.0))
+    spans = []
+    if h_lo < d_max:
+        spans.append((0, h_lo, min(d_max, h_hi)))
+    if d_max < h_hi:
+        spans.append((1, max(d_max, h_lo), h_hi))
+    total = sum(b - a for _, a, b in spans)
+    for piece, a, b in spans:
+        parts = max(1, round(count * (b - a) / total))
+        edges = np.linspace(a, b, parts + 1)
+        for h0, h1 in zip(edges[:-1], edges[1:], strict=True):
+            out.extend(Cell(piece, float(h0), float(h1), s0, s1) for s0, s1 in s_parts)
+    return out
+
+
+def delay_split(d_max: float, piece: int, h: float, s: float) -> tuple[float, float]:
+    """``(d, h - d)`` of a delay piece's parameters ``(h, s)`` (:func:`delay_cells`)."""
+    if piece == 0:
+        return s * h, (1.0 - s) * h
+    d = s * d_max
+    return d, h - d
 
 
 def _jump(p_next: np.ndarray, p_cur: np.ndarray, mat: np.ndarray) -> np.ndarray:
@@ -357,31 +388,12 @@ class DelayFamily(_JumpFamily):
         self._r_norm = norm_up(self.held)
 
     def cells(self, h_lo: float, h_hi: float, count: int) -> list[Cell]:
-        """Return about ``count`` cells covering the region (per piece, ``s`` in halves)."""
-        out = []
-        s_parts = ((0.0, 0.0),) if self.d_max == 0.0 else ((0.0, 0.5), (0.5, 1.0))
-        spans = []
-        if h_lo < self.d_max:
-            spans.append((0, h_lo, min(self.d_max, h_hi)))
-        if self.d_max < h_hi:
-            spans.append((1, max(self.d_max, h_lo), h_hi))
-        total = sum(b - a for _, a, b in spans)
-        for piece, a, b in spans:
-            parts = max(1, round(count * (b - a) / total))
-            edges = np.linspace(a, b, parts + 1)
-            for h0, h1 in zip(edges[:-1], edges[1:], strict=False):
-                out.extend(Cell(piece, float(h0), float(h1), s0, s1) for s0, s1 in s_parts)
-        return out
-
-    def _delay_flow(self, piece: int, h: float, s: float) -> tuple[float, float]:
-        if piece == 0:
-            return s * h, (1.0 - s) * h
-        d = s * self.d_max
-        return d, h - d
+        """Return about ``count`` cells covering the region (:func:`delay_cells`)."""
+        return delay_cells(self.d_max, h_lo, h_hi, count)
 
     def evaluate(self, edge: int, piece: int, h: float, s: float) -> np.ndarray:
         """Return :math:`M(h, d)` at the piece's :math:`d(h, s)`."""
-        d, u = self._delay_flow(piece, h, s)
+        d, u = delay_split(self.d_max, piece, h, s)
         return expm(self.g * u) @ (self.keep @ expm(self.g * d) + self.held)
 
     def penalty(self, p_norms: list[float], edge: int, cell: Cell, ps=None) -> float:

@@ -76,7 +76,12 @@ import numpy as np
 from scipy.linalg import expm
 
 from mati_monitor.certify.discrete._expm_bounds import NORM_INFLATION, log_norm, norm_up
-from mati_monitor.certify.discrete._families import FLOAT_ALLOWANCE, Cell
+from mati_monitor.certify.discrete._families import (
+    FLOAT_ALLOWANCE,
+    Cell,
+    delay_cells,
+    delay_split,
+)
 
 __all__ = ['RoundRobinDelayFamily', 'HELD_TOLERANCE']
 
@@ -167,32 +172,12 @@ class RoundRobinDelayFamily:
 
     # -- cells and matrices ---------------------------------------------------------------
     def cells(self, h_lo: float, h_hi: float, count: int) -> list[Cell]:
-        """Return about ``count`` cells covering the region (per piece, ``s`` in halves)."""
-        s_parts = ((0.0, 0.0),) if self.d_max == 0.0 else ((0.0, 0.5), (0.5, 1.0))
-        spans = []
-        if h_lo < self.d_max:
-            spans.append((0, h_lo, min(self.d_max, h_hi)))
-        if self.d_max < h_hi:
-            spans.append((1, max(self.d_max, h_lo), h_hi))
-        total = sum(b - a for _, a, b in spans)
-        out = []
-        for piece, a, b in spans:
-            parts = max(1, round(count * (b - a) / total))
-            edges = np.linspace(a, b, parts + 1)
-            for h0, h1 in zip(edges[:-1], edges[1:], strict=True):
-                out.extend(Cell(piece, float(h0), float(h1), s0, s1) for s0, s1 in s_parts)
-        return out
-
-    def delay_and_rest(self, piece: int, h: float, s: float) -> tuple[float, float]:
-        """Return ``(d, h - d)`` of a piece's parameters ``(h, s)``."""
-        if piece == 0:
-            return s * h, (1.0 - s) * h
-        d = s * self.d_max
-        return d, h - d
+        """Return about ``count`` cells covering the region (:func:`delay_cells`)."""
+        return delay_cells(self.d_max, h_lo, h_hi, count)
 
     def evaluate(self, mode: int, piece: int, h: float, s: float) -> np.ndarray:
         """Return :math:`M_i(h, d)` at the piece's :math:`d(h, s)`."""
-        d, rest = self.delay_and_rest(piece, h, s)
+        d, rest = delay_split(self.d_max, piece, h, s)
         return expm(self.abar * rest) @ (self.keeps[mode] @ expm(self.abar * d) + self.helds[mode])
 
     # -- the condition --------------------------------------------------------------------
